@@ -1,0 +1,26 @@
+# Two entry points: `make demo` (the main job) and `make test` (the suite CI runs).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+.PHONY: setup demo test lint figures bench
+setup: $(BIN)/.installed
+
+demo: $(BIN)/.installed
+	$(BIN)/swarmctl demo
+
+test: $(BIN)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+figures: $(BIN)/.installed
+	$(BIN)/swarmctl figures
+
+bench: $(BIN)/.installed
+	$(BIN)/swarmctl bench all

@@ -1,0 +1,1 @@
+"""Benchmarks behind `swarmctl bench` (they print numbers)."""
