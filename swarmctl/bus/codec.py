@@ -1,0 +1,467 @@
+"""Compact, versioned binary messages of the swarm bus (little-endian ``struct``).
+
+Every payload starts with a 4-byte header ``b"SW" | version u8 | type u8``. Times are UNIX seconds
+(``time.time()``, float64) on the shared clock; positions/velocities are float64 in the swarm frame
+(ENU, metres, m/s, always 3 components: 2D formations carry their altitude in z).
+
+Decoders raise :class:`DecodeError` for anything that is not exactly one of our messages
+(foreign bytes, another version, truncated or padded, non-finite numbers); receivers count and drop.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from collections import Counter
+from dataclasses import dataclass, field
+
+from swarmctl.bus.errors import DecodeError
+
+MAGIC = b"SW"
+VERSION = 1
+_HEADER = struct.Struct("<2sBB")
+
+
+class MsgType(enum.IntEnum):
+    STATE = 1
+    MODE = 2
+    STATUS = 3
+    REQUEST = 4
+    REPLY = 5
+    COMMAND = 6
+
+
+class Command(enum.IntEnum):
+    """The overall command carried by a ModeCommand / AgentCommand."""
+
+    FLY = 0  # follow the mode's field
+    HOLD = 1  # zero velocity, position hold
+    LAND = 2  # land and exit
+    EXIT = 3  # AgentCommand only: land if airborne, then exit the process
+
+
+class Phase(enum.IntEnum):
+    """The agent's state machine, reported in AgentStatus."""
+
+    CONNECTING = 0
+    WAITING_NEIGHBOURS = 1
+    TAKEOFF = 2
+    FLYING = 3
+    HOLD = 4  # flying, but commanded or forced (stale neighbour) to hold
+    LANDING = 5
+    LANDED = 6
+    STOPPED = 7
+    FAILED = 8
+
+
+class StateFlags(enum.IntFlag):
+    AIRBORNE = 1
+    HOLD = 2  # zero-velocity hold (commanded or stale neighbour)
+    STALE = 4  # at least one neighbour older than stale_after
+    SPEED_CLIPPED = 8  # this tick's command was clipped by the speed limit
+    FENCE_CLIPPED = 16  # ... or by the geofence
+    LANDING = 32
+
+
+class RequestKind(enum.IntEnum):
+    MODE = 1  # switch to mode `name` with `params`
+    LAND = 2
+    HOLD = 3
+    GET_MODE = 4  # reply carries the current ModeCommand
+    PING = 5
+
+
+# ---------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True)
+class AgentState:
+    id: int
+    seq: int
+    t: float  # tick time the state was sampled for
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    flags: int = 0
+
+
+@dataclass(frozen=True)
+class ModeCommand:
+    """A mode: field v = T p + t in the body frame of p*, from the first tick >= activate_at."""
+
+    seq: int
+    issued: float
+    activate_at: float
+    name: str
+    command: Command
+    T: tuple[tuple[float, ...], ...]  # m x m
+    t: tuple[float, ...]  # m
+
+    @property
+    def dimension(self) -> int:
+        return len(self.t)
+
+
+@dataclass(frozen=True)
+class AgentStatus:
+    id: int
+    seq: int
+    t: float
+    phase: Phase
+    mode_seq: int
+    ticks: int
+    speed_clips: int
+    fence_clips: int
+    stale_ticks: int
+    dropped: int  # malformed/foreign payloads received and dropped
+    overruns: int  # ticks that started late by more than one period
+    latency_last: float  # s, newest neighbour state received -> setpoint sent
+    latency_max: float  # s, max since the previous status
+    stale: tuple[int, ...] = ()  # ids of neighbours currently older than stale_after
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Request:
+    seq: int
+    t: float
+    kind: RequestKind
+    name: str = ""
+    params: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class Reply:
+    seq: int  # the request's seq
+    t: float
+    ok: bool
+    message: str = ""
+    mode: ModeCommand | None = None
+
+
+@dataclass(frozen=True)
+class AgentCommand:
+    seq: int
+    t: float
+    command: Command
+    target: int = 0  # 0 = every agent
+
+
+Message = AgentState | ModeCommand | AgentStatus | Request | Reply | AgentCommand
+
+# ---------------------------------------------------------------- helpers
+
+_STATE = struct.Struct("<2sBBHHId6d")
+_MODE_HEAD = struct.Struct("<IddBB")
+_STATUS_HEAD = struct.Struct("<HIdBIIIIIIIffB")
+_REQUEST_HEAD = struct.Struct("<IdBB")
+_REPLY_HEAD = struct.Struct("<IdB")
+_COMMAND = struct.Struct("<IdBH")
+_U8 = struct.Struct("<B")
+_U16 = struct.Struct("<H")
+_D = struct.Struct("<d")
+
+
+def _header(kind: MsgType) -> bytes:
+    return _HEADER.pack(MAGIC, VERSION, kind)
+
+
+def _str8(text: str, what: str) -> bytes:
+    raw = text.encode("utf-8")
+    if len(raw) > 255:
+        raise ValueError(f"{what} is {len(raw)} bytes long; at most 255 bytes of UTF-8 fit")
+    return _U8.pack(len(raw)) + raw
+
+
+def _str16(text: str) -> bytes:
+    raw = text.encode("utf-8")[:65535]
+    return _U16.pack(len(raw)) + raw
+
+
+class _Reader:
+    """Bounds-checked cursor over a payload; any overrun is a DecodeError."""
+
+    __slots__ = ("buf", "pos")
+
+    def __init__(self, buf: bytes, pos: int) -> None:
+        self.buf = buf
+        self.pos = pos
+
+    def unpack(self, st: struct.Struct) -> tuple:
+        end = self.pos + st.size
+        if end > len(self.buf):
+            raise DecodeError("truncated payload")
+        out = st.unpack_from(self.buf, self.pos)
+        self.pos = end
+        return out
+
+    def take(self, n: int) -> bytes:
+        end = self.pos + n
+        if end > len(self.buf):
+            raise DecodeError("truncated payload")
+        out = self.buf[self.pos : end]
+        self.pos = end
+        return out
+
+    def str8(self) -> str:
+        return self._text(self.unpack(_U8)[0])
+
+    def str16(self) -> str:
+        return self._text(self.unpack(_U16)[0])
+
+    def _text(self, n: int) -> str:
+        try:
+            return self.take(n).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise DecodeError("string field is not UTF-8") from exc
+
+    def floats(self, n: int) -> tuple[float, ...]:
+        st = struct.Struct(f"<{n}d")
+        values = self.unpack(st)
+        if not all(map(math.isfinite, values)):
+            raise DecodeError("non-finite number")
+        return values
+
+    def end(self) -> None:
+        if self.pos != len(self.buf):
+            raise DecodeError(f"{len(self.buf) - self.pos} trailing bytes")
+
+
+def _check_header(buf: bytes, kind: MsgType | None = None) -> MsgType:
+    if len(buf) < _HEADER.size:
+        raise DecodeError("payload shorter than the header")
+    magic, version, mtype = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise DecodeError("foreign payload (bad magic)")
+    if version != VERSION:
+        raise DecodeError(f"message version {version}, this build reads version {VERSION}")
+    try:
+        found = MsgType(mtype)
+    except ValueError as exc:
+        raise DecodeError(f"unknown message type {mtype}") from exc
+    if kind is not None and found != kind:
+        raise DecodeError(f"expected a {kind.name} message, got {found.name}")
+    return found
+
+
+def _as_bytes(payload: object) -> bytes:
+    if isinstance(payload, bytes):
+        return payload
+    if isinstance(payload, bytearray | memoryview):
+        return bytes(payload)
+    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is not None:
+        return to_bytes()
+    raise DecodeError(f"payload of type {type(payload).__name__} is not bytes")
+
+
+# ---------------------------------------------------------------- encoders
+
+
+def encode_state(s: AgentState) -> bytes:
+    return _STATE.pack(
+        MAGIC, VERSION, MsgType.STATE, s.id, s.flags, s.seq & 0xFFFFFFFF, s.t,
+        *s.position, *s.velocity,
+    )
+
+
+def encode_mode(m: ModeCommand) -> bytes:
+    dim = len(m.t)
+    if len(m.T) != dim or any(len(row) != dim for row in m.T):
+        raise ValueError(f"mode {m.name!r}: T must be {dim}x{dim} to match t of length {dim}")
+    flat = [float(v) for row in m.T for v in row] + [float(v) for v in m.t]
+    return (
+        _header(MsgType.MODE)
+        + _MODE_HEAD.pack(m.seq, m.issued, m.activate_at, int(m.command), dim)
+        + _str8(m.name, "mode name")
+        + struct.pack(f"<{len(flat)}d", *flat)
+    )
+
+
+def encode_status(s: AgentStatus) -> bytes:
+    if len(s.stale) > 255:
+        raise ValueError("at most 255 stale neighbours fit in a status")
+    return (
+        _header(MsgType.STATUS)
+        + _STATUS_HEAD.pack(
+            s.id, s.seq, s.t, int(s.phase), s.mode_seq, s.ticks, s.speed_clips, s.fence_clips,
+            s.stale_ticks, s.dropped, s.overruns, s.latency_last, s.latency_max, len(s.stale),
+        )
+        + struct.pack(f"<{len(s.stale)}H", *s.stale)
+        + _str16(s.note)
+    )
+
+
+def encode_request(r: Request) -> bytes:
+    if len(r.params) > 255:
+        raise ValueError("at most 255 parameters fit in a request")
+    out = [_header(MsgType.REQUEST), _REQUEST_HEAD.pack(r.seq, r.t, int(r.kind), len(r.params))]
+    out.append(_str8(r.name, "request name"))
+    for key, value in r.params:
+        out.append(_str8(key, "parameter name"))
+        out.append(_D.pack(float(value)))
+    return b"".join(out)
+
+
+def encode_reply(r: Reply) -> bytes:
+    mode = encode_mode(r.mode) if r.mode is not None else b""
+    return (
+        _header(MsgType.REPLY)
+        + _REPLY_HEAD.pack(r.seq, r.t, int(bool(r.ok)))
+        + _str16(r.message)
+        + _U16.pack(len(mode))
+        + mode
+    )
+
+
+def encode_command(c: AgentCommand) -> bytes:
+    return _header(MsgType.COMMAND) + _COMMAND.pack(c.seq, c.t, int(c.command), c.target)
+
+
+def encode(msg: Message) -> bytes:
+    """Encode any message."""
+    return _ENCODERS[type(msg)](msg)
+
+
+# ---------------------------------------------------------------- decoders
+
+
+def decode_state(payload: object) -> AgentState:
+    """Hot path: one fixed-size struct, checked in one go."""
+    buf = _as_bytes(payload)
+    if len(buf) != _STATE.size:
+        _check_header(buf, MsgType.STATE)
+        raise DecodeError(f"STATE payload is {len(buf)} bytes, expected {_STATE.size}")
+    magic, version, mtype, aid, flags, seq, t, x, y, z, vx, vy, vz = _STATE.unpack(buf)
+    if magic != MAGIC or version != VERSION or mtype != MsgType.STATE:
+        _check_header(buf, MsgType.STATE)
+    if not (math.isfinite(t) and math.isfinite(x + y + z + vx + vy + vz)):
+        raise DecodeError("non-finite number in STATE")
+    if aid == 0:
+        raise DecodeError("STATE from agent id 0")
+    return AgentState(aid, seq, t, (x, y, z), (vx, vy, vz), flags)
+
+
+def _decode_mode_body(r: _Reader) -> ModeCommand:
+    seq, issued, activate_at, command, dim = r.unpack(_MODE_HEAD)
+    if not (math.isfinite(issued) and math.isfinite(activate_at)):
+        raise DecodeError("non-finite time in MODE")
+    if dim not in (2, 3):
+        raise DecodeError(f"MODE dimension {dim}, expected 2 or 3")
+    try:
+        cmd = Command(command)
+    except ValueError as exc:
+        raise DecodeError(f"unknown command {command} in MODE") from exc
+    if cmd == Command.EXIT:
+        raise DecodeError("EXIT is not a mode command")
+    name = r.str8()
+    flat = r.floats(dim * dim + dim)
+    T = tuple(tuple(flat[a * dim : (a + 1) * dim]) for a in range(dim))
+    return ModeCommand(seq, issued, activate_at, name, cmd, T, tuple(flat[dim * dim :]))
+
+
+def decode_mode(payload: object) -> ModeCommand:
+    buf = _as_bytes(payload)
+    _check_header(buf, MsgType.MODE)
+    r = _Reader(buf, _HEADER.size)
+    out = _decode_mode_body(r)
+    r.end()
+    return out
+
+
+def decode_status(payload: object) -> AgentStatus:
+    buf = _as_bytes(payload)
+    _check_header(buf, MsgType.STATUS)
+    r = _Reader(buf, _HEADER.size)
+    head = r.unpack(_STATUS_HEAD)
+    aid, seq, t, phase, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, n_stale = head
+    try:
+        ph = Phase(phase)
+    except ValueError as exc:
+        raise DecodeError(f"unknown phase {phase} in STATUS") from exc
+    if not math.isfinite(t):
+        raise DecodeError("non-finite time in STATUS")
+    stale = r.unpack(struct.Struct(f"<{n_stale}H"))
+    note = r.str16()
+    r.end()
+    return AgentStatus(aid, seq, t, ph, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, stale, note)
+
+
+def decode_request(payload: object) -> Request:
+    buf = _as_bytes(payload)
+    _check_header(buf, MsgType.REQUEST)
+    r = _Reader(buf, _HEADER.size)
+    seq, t, kind, n_params = r.unpack(_REQUEST_HEAD)
+    try:
+        k = RequestKind(kind)
+    except ValueError as exc:
+        raise DecodeError(f"unknown request kind {kind}") from exc
+    name = r.str8()
+    params = []
+    for _ in range(n_params):
+        key = r.str8()
+        (value,) = r.unpack(_D)
+        params.append((key, value))
+    r.end()
+    return Request(seq, t, k, name, tuple(params))
+
+
+def decode_reply(payload: object) -> Reply:
+    buf = _as_bytes(payload)
+    _check_header(buf, MsgType.REPLY)
+    r = _Reader(buf, _HEADER.size)
+    seq, t, ok = r.unpack(_REPLY_HEAD)
+    message = r.str16()
+    (n_mode,) = r.unpack(_U16)
+    mode = decode_mode(r.take(n_mode)) if n_mode else None
+    r.end()
+    return Reply(seq, t, bool(ok), message, mode)
+
+
+def decode_command(payload: object) -> AgentCommand:
+    buf = _as_bytes(payload)
+    _check_header(buf, MsgType.COMMAND)
+    r = _Reader(buf, _HEADER.size)
+    seq, t, command, target = r.unpack(_COMMAND)
+    try:
+        cmd = Command(command)
+    except ValueError as exc:
+        raise DecodeError(f"unknown command {command}") from exc
+    r.end()
+    return AgentCommand(seq, t, cmd, target)
+
+
+_ENCODERS = {
+    AgentState: encode_state,
+    ModeCommand: encode_mode,
+    AgentStatus: encode_status,
+    Request: encode_request,
+    Reply: encode_reply,
+    AgentCommand: encode_command,
+}
+_DECODERS = {
+    MsgType.STATE: decode_state,
+    MsgType.MODE: decode_mode,
+    MsgType.STATUS: decode_status,
+    MsgType.REQUEST: decode_request,
+    MsgType.REPLY: decode_reply,
+    MsgType.COMMAND: decode_command,
+}
+
+
+def decode(payload: object) -> Message:
+    """Decode any message by its header type."""
+    buf = _as_bytes(payload)
+    return _DECODERS[_check_header(buf)](buf)
+
+
+@dataclass
+class DropCounter:
+    """Counts payloads dropped by a receiver, by reason (the DecodeError message)."""
+
+    total: int = 0
+    reasons: Counter = field(default_factory=Counter)
+
+    def drop(self, reason: str) -> None:
+        self.total += 1
+        self.reasons[reason] += 1

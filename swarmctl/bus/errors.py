@@ -1,0 +1,14 @@
+"""Errors of the bus layer (Zenoh sessions, key expressions, codecs)."""
+
+from swarmctl.errors import SwarmctlError
+
+
+class BusError(SwarmctlError):
+    """A bus problem the user can fix: bad endpoint, unreachable router, bad swarm name."""
+
+
+class DecodeError(BusError):
+    """A payload that is not one of our messages (foreign, truncated, wrong version or type).
+
+    Receivers catch it, count it and drop the payload; it never stops an agent.
+    """
