@@ -1,0 +1,135 @@
+"""Child-process supervision: each child in its own process group, logs into the run directory.
+
+The launcher owns one Supervisor. Every child it starts is a session leader (`start_new_session`),
+so `killpg` stops the child and anything the child spawned; `stop_all` sends SIGTERM to every
+group, waits (bounded), then SIGKILLs what is left and reaps everything, so no orphan survives the
+run. `poll` reports children that exited since the previous call (a crash is reported once).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+
+@dataclass(frozen=True)
+class Exit:
+    """A child that ended: `code` < 0 means killed by signal -code (Popen convention)."""
+
+    name: str
+    pid: int
+    code: int
+    expected: bool  # True if we asked it to stop (or it was allowed to finish)
+
+    def describe(self) -> str:
+        how = f"signal {-self.code}" if self.code < 0 else f"exit code {self.code}"
+        return f"{self.name} (pid {self.pid}) ended with {how}"
+
+
+@dataclass
+class Child:
+    name: str
+    args: list[str]
+    log_path: Path
+    popen: subprocess.Popen
+    log: IO[bytes]
+    started: float
+    may_exit: bool = False  # set when an exit is part of the plan (the GCS after landing)
+    reported: bool = False
+
+
+@dataclass
+class Supervisor:
+    """Starts, watches and stops the processes of one run."""
+
+    log_dir: Path
+    children: dict[str, Child] = field(default_factory=dict)
+    stopping: bool = False
+
+    def start(self, name: str, args: Sequence[str], env: Mapping[str, str] | None = None,
+              cwd: Path | None = None) -> Child:
+        if name in self.children:
+            raise ValueError(f"a child called {name!r} already exists")
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "ab", buffering=0)  # unbuffered: a crash loses nothing
+        full_env = dict(os.environ)
+        full_env.update(env or {})
+        full_env.setdefault("PYTHONUNBUFFERED", "1")
+        popen = subprocess.Popen(
+            list(args), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True, env=full_env, cwd=cwd,
+        )
+        child = Child(name, list(args), log_path, popen, log, time.monotonic())
+        self.children[name] = child
+        return child
+
+    def pids(self) -> dict[str, int]:
+        return {name: c.popen.pid for name, c in self.children.items()}
+
+    def running(self) -> list[str]:
+        return [name for name, c in self.children.items() if c.popen.poll() is None]
+
+    def poll(self) -> list[Exit]:
+        """Children that ended since the last call."""
+        out = []
+        for c in self.children.values():
+            code = c.popen.poll()
+            if code is not None and not c.reported:
+                c.reported = True
+                c.log.close()
+                out.append(Exit(c.name, c.popen.pid, code, self.stopping or c.may_exit))
+        return out
+
+    def signal(self, name: str, sig: int = signal.SIGTERM) -> None:
+        c = self.children[name]
+        if c.popen.poll() is None:
+            _killpg(c.popen.pid, sig)
+
+    def wait(self, names: Sequence[str], timeout: float) -> list[str]:
+        """Wait (bounded) for the named children to exit; return those still running."""
+        deadline = time.monotonic() + timeout
+        left = list(names)
+        while left and time.monotonic() < deadline:
+            left = [n for n in left if self.children[n].popen.poll() is None]
+            if left:
+                time.sleep(0.05)
+        return left
+
+    def stop_all(self, timeout: float = 5.0, order: Sequence[Sequence[str]] = ()) -> list[Exit]:
+        """SIGTERM every group (in `order` waves first, then the rest), SIGKILL after `timeout`.
+
+        Waves let agents stop before the bus hub and the emulator they talk to.
+        """
+        self.stopping = True
+        waves = [list(w) for w in order] + [list(self.children)]
+        done: set[str] = set()
+        for wave in waves:
+            wave = [n for n in wave if n in self.children and n not in done]
+            for n in wave:
+                self.signal(n, signal.SIGTERM)
+            for n in self.wait(wave, timeout):
+                self.signal(n, signal.SIGKILL)
+            done.update(wave)
+        for c in self.children.values():
+            try:
+                c.popen.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                _killpg(c.popen.pid, signal.SIGKILL)
+                c.popen.wait(timeout=5.0)
+            # The group may still hold grandchildren that ignored SIGTERM.
+            _killpg(c.popen.pid, signal.SIGKILL)
+        return self.poll()
+
+
+def _killpg(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
