@@ -1,0 +1,279 @@
+"""The per-agent control law: a pure function of the agent's own row, its neighbours' newest
+states, the active mode and the limits.
+
+With the mode given as the field v = T p + t (its coordinates on the complete basis
+{t_a, E_ab} are t_a and T_ab, docs/architecture.md), agent i commands
+
+    u_i = -h k_i sum_j w_ij (p_i - p_j) + sum_a t_a sum_j mu^{t_a}_ij (p_i - p_j)
+                                        + sum_ab T_ab sum_j mu^{E_ab}_ij (p_i - p_j)
+
+Every term is a scalar times z_ij = p_i - p_j, so per mode the law collapses to
+``u_i = sum_j c_ij z_ij`` with ``c_ij = -h k_i w_ij + sum_c kappa_c mu^c_ij`` computed once per
+mode switch (:func:`coefficients`); the hot path is a few float multiply-adds (:func:`command`).
+
+Per-agent clipping (speed limit, geofence) breaks the invariance of the affine set S: a clipped
+agent distorts the shape. Scaling the mode for the whole swarm does not.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from swarmctl.errors import SwarmctlError
+
+
+class ControlError(SwarmctlError):
+    """An agent row or limit that cannot be flown (names the agent and field)."""
+
+
+def basis_names(m: int) -> tuple[str, ...]:
+    """Complete affine basis of R^m: translations t1..tm, then E11, E12, ..., Emm (row-major)."""
+    return tuple(f"t{a}" for a in range(1, m + 1)) + tuple(
+        f"E{a}{b}" for a in range(1, m + 1) for b in range(1, m + 1)
+    )
+
+
+@dataclass(frozen=True)
+class AgentRow:
+    """Agent i's row of the design: id, gain k_i, neighbours j, w_ij and mu^c_ij (basis order)."""
+
+    id: int
+    k: float
+    neighbours: tuple[int, ...]
+    weights: tuple[float, ...]
+    mu: tuple[tuple[float, ...], ...]  # mu[c][j]: basis motion c (basis_names order), neighbour j
+
+    @property
+    def dimension(self) -> int:
+        m = 1
+        while len(basis_names(m)) < len(self.mu):
+            m += 1
+        return m
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any], dimension: int, where: str = "row") -> AgentRow:
+        """Validate one entry of the design's ``agents`` list (docs/design-json.md)."""
+        if not isinstance(raw, Mapping):
+            raise ControlError(f"{where} must be an object (an entry of the design's 'agents')")
+        for name in ("id", "k", "neighbours", "weights", "mu"):
+            if name not in raw:
+                raise ControlError(f"{where}.{name} is missing; copy the row from `swarmctl design "
+                                   "--json` (its 'agents' list)")
+        aid = raw["id"]
+        if not isinstance(aid, int) or isinstance(aid, bool) or not 1 <= aid <= 65535:
+            raise ControlError(f"{where}.id {aid!r} must be an integer in 1..65535")
+        where = f"{where} (agent {aid})"
+        k = _finite(raw["k"], f"{where}.k")
+        if k == 0.0:
+            raise ControlError(f"{where}.k is 0: a zero gain removes the agent from the formation")
+        neigh = raw["neighbours"]
+        if not isinstance(neigh, list) or not neigh or not all(
+            isinstance(j, int) and not isinstance(j, bool) and 1 <= j <= 65535 for j in neigh
+        ):
+            raise ControlError(f"{where}.neighbours must be a non-empty list of agent ids")
+        if len(set(neigh)) != len(neigh) or aid in neigh:
+            raise ControlError(f"{where}.neighbours {neigh} repeats an id or contains the agent")
+        n = len(neigh)
+        weights = _vector(raw["weights"], n, f"{where}.weights")
+        mu_raw = raw["mu"]
+        names = basis_names(dimension)
+        if not isinstance(mu_raw, Mapping):
+            raise ControlError(f"{where}.mu must map basis motions {', '.join(names)} to lists")
+        missing = [c for c in names if c not in mu_raw]
+        extra = [c for c in mu_raw if c not in names]
+        if missing or extra:
+            raise ControlError(
+                f"{where}.mu: missing {missing} / unexpected {extra}; a {dimension}D row needs "
+                f"exactly {', '.join(names)}"
+            )
+        mu = tuple(_vector(mu_raw[c], n, f"{where}.mu.{c}") for c in names)
+        return cls(aid, k, tuple(neigh), weights, mu)
+
+    def to_dict(self) -> dict[str, Any]:
+        names = basis_names(self.dimension)
+        return {
+            "id": self.id,
+            "k": self.k,
+            "neighbours": list(self.neighbours),
+            "weights": list(self.weights),
+            "mu": {c: list(v) for c, v in zip(names, self.mu, strict=True)},
+        }
+
+
+def _finite(value: object, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ControlError(f"{where} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _vector(value: object, n: int, where: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n:
+        raise ControlError(f"{where} must be a list of {n} numbers (one per neighbour)")
+    return tuple(_finite(v, f"{where}[{j}]") for j, v in enumerate(value))
+
+
+def coefficients(
+    row: AgentRow, h: float, T: Sequence[Sequence[float]], t: Sequence[float]
+) -> tuple[float, ...]:
+    """c_ij = -h k_i w_ij + sum_a t_a mu^{t_a}_ij + sum_ab T_ab mu^{E_ab}_ij, one per neighbour."""
+    m = len(t)
+    kappa = [float(v) for v in t] + [float(T[a][b]) for a in range(m) for b in range(m)]
+    if len(kappa) != len(row.mu):
+        raise ControlError(
+            f"agent {row.id}: mode of dimension {m} but the row is {row.dimension}D"
+        )
+    out = []
+    for j, w in enumerate(row.weights):
+        c = -h * row.k * w
+        for kc, mu_c in zip(kappa, row.mu, strict=True):
+            if kc:
+                c += kc * mu_c[j]
+        out.append(c)
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Speed limit (m/s), geofence in the swarm frame (ENU), altitude hold for 2D formations.
+
+    The geofence is a box ``fence_min``..``fence_max`` and/or a horizontal radius around the swarm
+    origin. ``altitude`` is the 2D layer (swarm-frame z); ``altitude_gain`` the P gain of its vz
+    loop (1/s).
+    """
+
+    max_speed: float
+    fence_min: tuple[float, float, float] | None = None
+    fence_max: tuple[float, float, float] | None = None
+    fence_radius: float | None = None
+    altitude: float = 5.0
+    altitude_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Output:
+    """One tick's velocity command (ENU) and why it was changed."""
+
+    v: tuple[float, float, float]
+    speed_clipped: bool
+    fence_clipped: bool
+    hold: bool
+
+
+def formation_velocity(
+    own: Sequence[float], others: Sequence[Sequence[float]], coeffs: Sequence[float], m: int
+) -> list[float]:
+    """u_i = sum_j c_ij (p_i - p_j) over the first m coordinates (plain floats: tiny sizes)."""
+    u = [0.0] * m
+    for c, pj in zip(coeffs, others, strict=True):
+        for a in range(m):
+            u[a] += c * (own[a] - pj[a])
+    return u
+
+
+def command(
+    own: Sequence[float],
+    others: Sequence[Sequence[float]],
+    coeffs: Sequence[float],
+    m: int,
+    limits: Limits,
+    dt: float,
+    hold: bool = False,
+) -> Output:
+    """The velocity setpoint of one tick: formation law (or zero in hold), altitude loop in 2D,
+    then the geofence (never cross a face within the next period dt), then the speed limit."""
+    if hold:
+        u = [0.0] * m
+    else:
+        u = formation_velocity(own, others, coeffs, m)
+    if m == 2:
+        vz = limits.altitude_gain * (limits.altitude - own[2])
+        vz = max(-limits.max_speed, min(limits.max_speed, vz))
+        v = [u[0], u[1], vz]
+    else:
+        v = u
+    fence = False
+    if limits.fence_min is not None and limits.fence_max is not None:
+        for a in range(3):
+            hi = max(0.0, (limits.fence_max[a] - own[a]) / dt)
+            lo = min(0.0, (limits.fence_min[a] - own[a]) / dt)
+            if v[a] > hi:
+                v[a] = hi
+                fence = True
+            elif v[a] < lo:
+                v[a] = lo
+                fence = True
+    if limits.fence_radius is not None:
+        # radial component outward, limited so that the next period never ends beyond the circle
+        r = math.hypot(own[0], own[1])
+        if r > 1e-9:
+            ex, ey = own[0] / r, own[1] / r
+            radial = v[0] * ex + v[1] * ey
+            allowed = max(0.0, (limits.fence_radius - r) / dt)
+            if radial > allowed:
+                v[0] -= (radial - allowed) * ex
+                v[1] -= (radial - allowed) * ey
+                fence = True
+    speed = False
+    axes = 2 if m == 2 else 3  # 2D: the altitude loop is limited on its own
+    norm = math.sqrt(sum(v[a] * v[a] for a in range(axes)))
+    if norm > limits.max_speed:
+        scale = limits.max_speed / norm
+        for a in range(axes):
+            v[a] *= scale
+        speed = True
+    return Output((v[0], v[1], v[2]), speed, fence, hold)
+
+
+def tick_index(now: float, period: float) -> int:
+    """Index of the first tick strictly after ``now``; tick k runs at k * period (shared clock)."""
+    return math.floor(now / period) + 1
+
+
+def stale_neighbours(
+    ids: Sequence[int], sample_times: Sequence[float | None], now: float, stale_after: float
+) -> tuple[int, ...]:
+    """Neighbours never heard from or whose newest state is older than stale_after."""
+    return tuple(
+        nid
+        for nid, t in zip(ids, sample_times, strict=True)
+        if t is None or now - t > stale_after
+    )
+
+
+# A tick at k*period counts as "at or after" t_a if it is within this of t_a: every agent computes
+# k*period identically, so all of them decide the same way even when t_a sits exactly on a tick.
+ACTIVATION_EPS = 1e-6
+
+
+class ModeSchedule:
+    """Which mode is active on a tick: the highest-seq mode whose activation time has come.
+
+    A mode with activation time t_a takes effect on the first tick at or after t_a on every agent,
+    so all agents switch on the same tick. Modes with a seq not newer than one already seen are
+    ignored (duplicates, replays, late joiners' query answers racing the publication).
+    """
+
+    def __init__(self, initial: Any) -> None:
+        self.active = initial
+        self.pending: list[Any] = []
+        self.newest_seq = getattr(initial, "seq", 0)
+
+    def offer(self, mode: Any) -> bool:
+        if mode.seq <= self.newest_seq:
+            return False
+        self.newest_seq = mode.seq
+        self.pending.append(mode)
+        return True
+
+    def at_tick(self, tick_time: float) -> bool:
+        """Advance to ``tick_time``; True when the active mode changed on this tick."""
+        due = [m for m in self.pending if m.activate_at <= tick_time + ACTIVATION_EPS]
+        if not due:
+            return False
+        newest = max(due, key=lambda m: m.seq)
+        self.pending = [m for m in self.pending if m.seq > newest.seq]
+        self.active = newest
+        return True
