@@ -49,7 +49,8 @@ class Trajectory:
     times: np.ndarray
     positions: np.ndarray
     velocities: np.ndarray
-    method: str
+    method: str  # "expm", "zoh" (exact per-period map) or "rk4"
+    steps: int = 0  # matrix products (expm) or integration steps taken
 
     @property
     def final(self) -> np.ndarray:
@@ -176,8 +177,8 @@ def simulate_exact(A: Matrix, P0: np.ndarray, times: np.ndarray) -> Trajectory:
                 cache[key] = scipy.linalg.expm(Ad * gap)
             P = cache[key] @ P
         positions[k] = P
-    velocities = np.einsum("ij,tjm->tim", Ad, positions)
-    return Trajectory(times, positions, velocities, "expm")
+    velocities = Ad @ positions  # batched BLAS over the samples
+    return Trajectory(times, positions, velocities, "expm", int(np.count_nonzero(gaps)))
 
 
 def _saturate(U: np.ndarray, vmax: float | None) -> np.ndarray:
@@ -343,4 +344,4 @@ def simulate(
             k_out += 1
         P, V, dP, dV = Pn, Vn, eP, eV
     method = "zoh" if period is not None and lag is None and tau == 0 else "rk4"
-    return Trajectory(times, positions, velocities, method)
+    return Trajectory(times, positions, velocities, method, n_steps)

@@ -150,8 +150,13 @@ def _critical_period(A: np.ndarray) -> float:
 
 
 def test_zoh_converges_below_and_diverges_above_the_critical_period():
-    ref, A = loop(np.random.default_rng(5).normal(size=(6, 2)), -0.5 * np.eye(2) - 0.5 * W,
-                  np.zeros(2), h=2.0, seed=5)
+    ref, A = loop(
+        np.random.default_rng(5).normal(size=(6, 2)),
+        -0.5 * np.eye(2) - 0.5 * W,
+        np.zeros(2),
+        h=2.0,
+        seed=5,
+    )
     dt_star = _critical_period(A)
     P0 = ref * 2 + np.random.default_rng(6).normal(size=ref.shape)
     size0 = formation_size(P0)
@@ -177,9 +182,16 @@ def test_saturation_clips_speeds_and_breaks_the_invariance_of_s():
     assert max(shape_error(ref, P) for P in free.positions) < 1e-9
     assert max(shape_error(ref, P) for P in sat.positions) > 1e-3
     # a uniform (swarm-level) kappa scaling instead keeps the formation on S
-    slow = simulate_exact(closed_loop_matrix(1.0, stress(ref, np.random.default_rng(0)),
-                                             motion(ref, -0.2 * np.eye(2) + W, np.zeros(2)),
-                                             scale=0.5), P0, times)
+    slow = simulate_exact(
+        closed_loop_matrix(
+            1.0,
+            stress(ref, np.random.default_rng(0)),
+            motion(ref, -0.2 * np.eye(2) + W, np.zeros(2)),
+            scale=0.5,
+        ),
+        P0,
+        times,
+    )
     assert max(shape_error(ref, P) for P in slow.positions) < 1e-9
 
 
