@@ -1,0 +1,41 @@
+"""Frames: the swarm frame is ENU (x east, y north, z up); MAVLink local frames are NED.
+
+Global positions are mapped to the swarm frame with the flat-earth (equirectangular) formula the
+emulator uses (sim/geo.py), around the swarm origin (lat0, lon0, alt0):
+
+    north = (lat - lat0) * R,   east = (lon - lon0) * R * cos(lat0),   up = alt - alt0
+
+with R = 6378137 m and angles in radians.
+"""
+
+from __future__ import annotations
+
+import math
+
+EARTH_RADIUS = 6378137.0
+
+
+def ned_to_enu(n: float, e: float, d: float) -> tuple[float, float, float]:
+    return (e, n, -d)
+
+
+def enu_to_ned(x: float, y: float, z: float) -> tuple[float, float, float]:
+    return (y, x, -z)
+
+
+def global_to_enu(
+    lat: float, lon: float, alt: float, lat0: float, lon0: float, alt0: float
+) -> tuple[float, float, float]:
+    """WGS-84 degrees / metres AMSL -> swarm-frame ENU metres around the origin."""
+    north = math.radians(lat - lat0) * EARTH_RADIUS
+    east = math.radians(lon - lon0) * EARTH_RADIUS * math.cos(math.radians(lat0))
+    return (east, north, alt - alt0)
+
+
+def enu_to_global(
+    x: float, y: float, z: float, lat0: float, lon0: float, alt0: float
+) -> tuple[float, float, float]:
+    """Inverse of :func:`global_to_enu`."""
+    lat = lat0 + math.degrees(y / EARTH_RADIUS)
+    lon = lon0 + math.degrees(x / (EARTH_RADIUS * math.cos(math.radians(lat0))))
+    return (lat, lon, alt0 + z)

@@ -1,0 +1,281 @@
+"""The MAVLink client of one vehicle: typed methods, bounded waits, non-blocking telemetry.
+
+The only swarmctl module that imports pymavlink. It imports the ardupilotmega MAVLink 2 dialect
+directly (no mavutil: that would set MAVLINK_DIALECT for child processes and may stay on MAVLink 1).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from swarmctl.link.config import VehicleConfig
+from swarmctl.link.errors import LinkError
+from swarmctl.link.frames import global_to_enu, ned_to_enu
+from swarmctl.link.transport import UdpTransport
+
+VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate (0x0DC7)
+ARDUPILOT_GUIDED = 4
+PX4_OFFBOARD = 6 << 16  # custom_mode = main << 16 | sub << 24, OFFBOARD main mode 6
+ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
+ON_GROUND = mav.MAV_LANDED_STATE_ON_GROUND
+
+def _result_name(result: int) -> str:
+    try:
+        return mav.enums["MAV_RESULT"][result].name
+    except (KeyError, AttributeError):
+        return f"result {result}"
+
+
+def _command_name(command: int) -> str:
+    try:
+        return mav.enums["MAV_CMD"][command].name
+    except (KeyError, AttributeError):
+        return f"command {command}"
+
+
+@dataclass(frozen=True)
+class Origin:
+    lat: float
+    lon: float
+    alt: float
+
+
+class Vehicle:
+    """One vehicle over one UDP link. Call :meth:`poll` often (it never blocks)."""
+
+    def __init__(self, config: VehicleConfig, origin: Origin, shared_origin: bool = False) -> None:
+        self.config = config
+        self.origin = origin
+        self.shared_origin = shared_origin
+        self.transport = UdpTransport(config.url)
+        self.mav = mav.MAVLink(None, srcSystem=config.source_system,
+                               srcComponent=config.source_component)
+        self.mav.robust_parsing = True
+        self._t0 = time.monotonic()
+        # telemetry (swarm frame ENU), updated by poll()
+        self.position: tuple[float, float, float] | None = None
+        self.velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.position_time = 0.0  # time.time() when the newest position arrived
+        self.home: tuple[float, float, float] | None = None  # first position heard
+        self.armed = False
+        self.custom_mode: int | None = None
+        self.landed_state: int | None = None
+        self.last_heartbeat = 0.0  # time.monotonic()
+        self.heartbeats = 0
+        self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, monotonic time)
+        self.foreign = 0  # frames from other systems
+        self.bad = 0  # undecodable bytes
+        self.setpoints_sent = 0
+        self._last_own_heartbeat = 0.0
+        self.statustexts: list[str] = []
+
+    # ------------------------------------------------------------------ receive
+    def poll(self) -> int:
+        """Read and apply every frame waiting on the socket; returns how many were applied."""
+        applied = 0
+        now_mono = time.monotonic()
+        for data in self.transport.recv_all():
+            try:
+                msgs = self.mav.parse_buffer(data) or ()
+            except Exception:  # pymavlink raises on some corrupt frames even in robust mode
+                self.bad += 1
+                continue
+            for msg in msgs:
+                if msg.get_type() == "BAD_DATA":
+                    self.bad += 1
+                    continue
+                if msg.get_srcSystem() != self.config.sysid:
+                    self.foreign += 1
+                    continue
+                self._apply(msg, now_mono)
+                applied += 1
+        self._own_heartbeat(now_mono)
+        return applied
+
+    def _apply(self, msg, now_mono: float) -> None:
+        mid = msg.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if not self.shared_origin:
+                o = self.origin
+                self._set_position(
+                    global_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, o.lat, o.lon,
+                                  o.alt),
+                    ned_to_enu(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
+                )
+        elif mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self.shared_origin:
+                self._set_position(ned_to_enu(msg.x, msg.y, msg.z),
+                                   ned_to_enu(msg.vx, msg.vy, msg.vz))
+        elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.get_srcComponent() == self.config.compid:
+                self.armed = bool(msg.base_mode & ARMED)
+                self.custom_mode = msg.custom_mode
+                self.last_heartbeat = now_mono
+                self.heartbeats += 1
+        elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            self.acks[msg.command] = (msg.result, now_mono)
+        elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self.landed_state = msg.landed_state
+        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
+
+    def _set_position(self, p: tuple[float, float, float], v: tuple[float, float, float]) -> None:
+        self.position = p
+        self.velocity = v
+        self.position_time = time.time()
+        if self.home is None:
+            self.home = p
+
+    def _own_heartbeat(self, now_mono: float) -> None:
+        # 1 Hz heartbeat: tells a udpout vehicle where we are, and keeps GCS failsafes quiet
+        if now_mono - self._last_own_heartbeat >= 1.0:
+            self._last_own_heartbeat = now_mono
+            self._send(self.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                 mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    # ------------------------------------------------------------------ send
+    def _send(self, msg) -> bool:
+        return self.transport.send(msg.pack(self.mav))
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def send_velocity(self, vx: float, vy: float, vz: float) -> bool:
+        """Velocity-only SET_POSITION_TARGET_LOCAL_NED from an ENU velocity (m/s)."""
+        msg = self.mav.set_position_target_local_ned_encode(
+            self._boot_ms(), self.config.sysid, self.config.compid, mav.MAV_FRAME_LOCAL_NED,
+            VELOCITY_ONLY, 0.0, 0.0, 0.0, vy, vx, -vz, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )
+        ok = self._send(msg)
+        self.setpoints_sent += ok
+        return ok
+
+    # ------------------------------------------------------------------ bounded waits
+    def wait_until(self, predicate: Callable[[], bool], timeout: float, what: str,
+                   during: Callable[[], None] | None = None, step: float = 0.05) -> None:
+        """Poll until ``predicate()``; LinkError naming ``what`` after ``timeout`` seconds.
+
+        ``during`` runs on every iteration (stream setpoints, publish state while waiting).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            self.poll()
+            if predicate():
+                return
+            if during is not None:
+                during()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LinkError(
+                    f"vehicle {self.config.sysid} at {self.config.url}: timed out after "
+                    f"{timeout:g} s waiting for {what}"
+                )
+            self.transport.wait_readable(min(step, remaining))
+
+    def wait_heartbeat(self, timeout: float | None = None) -> None:
+        timeout = self.config.heartbeat_timeout if timeout is None else timeout
+        start = self.heartbeats
+        try:
+            self.wait_until(lambda: self.heartbeats > start, timeout, "a HEARTBEAT")
+        except LinkError as exc:
+            raise LinkError(
+                f"{exc} from sysid {self.config.sysid}; is the vehicle/emulator running and "
+                f"sending to {self.config.url}? (check vehicle.url and the sysid)"
+            ) from None
+
+    def heartbeat_age(self) -> float:
+        return time.monotonic() - self.last_heartbeat if self.heartbeats else float("inf")
+
+    def command(self, command: int, *params: float, timeout: float | None = None,
+                during: Callable[[], None] | None = None) -> None:
+        """COMMAND_LONG with retries; LinkError unless the vehicle ACKs it ACCEPTED."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        timeout = self.config.command_timeout if timeout is None else timeout
+        name = _command_name(command)
+        for attempt in range(self.config.command_retries):
+            self.acks.pop(command, None)  # so only an ACK to this attempt counts
+            self._send(self.mav.command_long_encode(
+                self.config.sysid, self.config.compid, command, attempt, *p))
+
+            def answered() -> bool:
+                ack = self.acks.get(command)
+                return ack is not None and ack[0] != mav.MAV_RESULT_IN_PROGRESS
+
+            try:
+                self.wait_until(answered, timeout / self.config.command_retries,
+                                f"COMMAND_ACK of {name}", during=during)
+            except LinkError:
+                continue
+            result = self.acks[command][0]
+            if result == mav.MAV_RESULT_ACCEPTED:
+                return
+            raise LinkError(
+                f"vehicle {self.config.sysid}: {name} refused with {_result_name(result)}"
+                + (f" ({self.statustexts[-1]})" if self.statustexts else "")
+            )
+        raise LinkError(
+            f"vehicle {self.config.sysid} at {self.config.url}: no COMMAND_ACK for {name} after "
+            f"{self.config.command_retries} tries in {timeout:g} s; is the link up?"
+        )
+
+    # ------------------------------------------------------------------ flight
+    def set_message_interval(self, msgid: int, rate_hz: float) -> bool:
+        """Ask for a telemetry rate; False (not fatal) if the vehicle refuses or does not answer."""
+        try:
+            self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate_hz)
+            return True
+        except LinkError:
+            return False
+
+    def request_telemetry(self, rate_hz: float) -> dict[str, bool]:
+        pos = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED if self.shared_origin else \
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+        return {
+            "position": self.set_message_interval(pos, rate_hz),
+            "extended_sys_state": self.set_message_interval(
+                mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+        }
+
+    @property
+    def offboard_mode(self) -> int:
+        return PX4_OFFBOARD if self.config.flavour == "px4" else ARDUPILOT_GUIDED
+
+    def in_offboard_mode(self) -> bool:
+        if self.custom_mode is None:
+            return False
+        if self.config.flavour == "px4":
+            return (self.custom_mode >> 16) & 0xFF == 6
+        return self.custom_mode == ARDUPILOT_GUIDED
+
+    def set_offboard(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
+        """GUIDED (ArduPilot) or OFFBOARD (PX4: setpoints must already stream, see ``during``)."""
+        if self.config.flavour == "px4":
+            self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                         during=during)
+        else:
+            self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                         ARDUPILOT_GUIDED, during=during)
+        name = "OFFBOARD" if self.config.flavour == "px4" else "GUIDED"
+        self.wait_until(self.in_offboard_mode, timeout, f"the heartbeat to report {name}",
+                        during=during)
+
+    def arm(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
+        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, during=during)
+        self.wait_until(lambda: self.armed, timeout, "the heartbeat to report armed", during=during)
+
+    def takeoff(self, relative_altitude: float) -> None:
+        """ArduPilot NAV_TAKEOFF: p7 = altitude relative to home (needs GUIDED and armed)."""
+        self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, relative_altitude)
+
+    def land(self) -> None:
+        self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), 0, 0, 0)
+
+    def on_ground(self) -> bool:
+        return self.landed_state == ON_GROUND or (self.heartbeats > 0 and not self.armed)
+
+    def close(self) -> None:
+        self.transport.close()
