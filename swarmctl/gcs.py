@@ -1,0 +1,435 @@
+"""The ground station process: owns the current mode, runs the mission, watches health, records.
+
+Bus (docs/bus.md): the GCS hosts the run's Zenoh hub (a peer listening on the launcher's port, or a
+router), publishes `ModeCommand`s on `swarm/<name>/mode` (re-published every second and answered by
+a queryable for late joiners), answers `Request`s on `swarm/<name>/gcs/request` (mode switches,
+land, hold, get-mode, ping with a JSON summary), and listens to every agent's state, status and
+liveliness token. Every control-relevant change gets a new `seq` and an aligned activation time
+(swarmctl/modes.py) so that all agents switch on the same tick.
+
+Each GCS period (10 Hz) it builds an Observation (alive, airborne, shape error of the latest
+positions, formation size, lost agents), steps the MissionRunner (swarmctl/mission.py) and acts on
+the transitions. Records go to <run_dir>/gcs/ (see swarmctl/runrecord.py).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmctl.bus.codec import (
+    AgentState,
+    AgentStatus,
+    Command,
+    DecodeError,
+    DropCounter,
+    ModeCommand,
+    Phase,
+    Reply,
+    RequestKind,
+    StateFlags,
+    decode_request,
+    decode_state,
+    decode_status,
+    encode,
+)
+from swarmctl.bus.keys import SwarmKeys
+from swarmctl.bus.session import BusConfig, open_session
+from swarmctl.config.swarm import Mission, SwarmConfig
+from swarmctl.errors import SwarmctlError
+from swarmctl.mission import FLY, HOLD, LAND, MissionRunner, Observation, Transition
+from swarmctl.modes import FORM, Field, ModeBook, ModeError, activation_time
+from swarmctl.runrecord import RunRecorder
+
+AIRBORNE_PHASES = (Phase.FLYING, Phase.HOLD)
+DONE_PHASES = (Phase.LANDED, Phase.STOPPED, Phase.FAILED)
+_COMMANDS = {FLY: Command.FLY, HOLD: Command.HOLD, LAND: Command.LAND}
+
+
+class GcsError(SwarmctlError):
+    """A ground-station problem the user can fix (design file, bus endpoint, mission)."""
+
+
+def formation_size(P: np.ndarray) -> float:
+    """RMS distance of the agents to their centroid (m): sqrt(1/n sum_i |p_i - p_bar|^2)."""
+    P = np.asarray(P, dtype=float)
+    return float(np.sqrt(((P - P.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+@dataclass
+class AgentView:
+    """What the GCS knows about one agent."""
+
+    id: int
+    state: AgentState | None = None
+    state_rx: float = 0.0
+    status: AgentStatus | None = None
+    status_rx: float = 0.0
+    alive: bool = False
+    seen_alive: bool = False
+    lost: bool = False
+    stale_reported: frozenset[int] = frozenset()
+
+
+@dataclass
+class GcsOptions:
+    run_dir: Path
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    bus_mode: str = "peer"  # peer hub | router | client
+    period: float = 0.1
+    lost_after: float = 3.0  # s without a status of a once-alive agent -> lost
+    record_states: bool = True
+    exit_when_done: bool = True
+
+
+@dataclass
+class GroundStation:
+    """The GCS of one swarm. `run()` blocks until the mission is over or SIGTERM/SIGINT."""
+
+    config: SwarmConfig
+    design: dict[str, Any]
+    mission: Mission
+    options: GcsOptions
+    book: ModeBook = field(init=False)
+    keys: SwarmKeys = field(init=False)
+    agents: dict[int, AgentView] = field(init=False)
+    mode: ModeCommand = field(init=False)
+    drops: DropCounter = field(default_factory=DropCounter)
+
+    def __post_init__(self) -> None:
+        self.book = ModeBook(self.design, self.config.kappa)
+        self.keys = SwarmKeys(self.config.name)
+        n = int(self.design["n"])
+        self.agents = {i: AgentView(i) for i in range(1, n + 1)}
+        self.reference = np.asarray(self.design["reference"], dtype=float)
+        self.m = int(self.design["dimension"])
+        self.period = 1.0 / self.config.control.rate_hz
+        self.runner = MissionRunner(self.mission)
+        self.lock = threading.RLock()
+        self.stop = threading.Event()
+        self.requests: queue.Queue = queue.Queue()
+        self.recorder = RunRecorder(self.options.run_dir)
+        zero = tuple(tuple(0.0 for _ in range(self.m)) for _ in range(self.m))
+        # Until the mission starts: the zero field, fly (agents acquire the shape after take-off).
+        self.mode = ModeCommand(0, time.time(), 0.0, FORM, Command.FLY, zero,
+                                tuple(0.0 for _ in range(self.m)))
+        self.mode_field = Field(FORM, zero, self.mode.t)
+        self.phase_kappa: float | None = None
+        self.last_publish = 0.0
+        self.session = None
+        self.final_reason = ""
+        self.manual = False  # an operator took over: the mission no longer advances
+        self.landing = False
+        self.landed = 0
+        self.last_obs: Observation | None = None
+
+    # ------------------------------------------------------------------ mode changes
+    def switch(self, name: str, params: dict[str, float] | None = None, command: str = FLY,
+               kappa: float | None = None, reason: str = "") -> ModeCommand:
+        """Resolve and publish a new mode; ModeError leaves the current mode untouched."""
+        with self.lock:
+            if command == FLY:
+                f = self.book.resolve(name, params, kappa)
+            else:  # hold / land keep the field for the record; agents ignore it
+                f = self.mode_field
+            now = time.time()
+            at = activation_time(now, self.period, self.config.control.activation_margin)
+            self.mode = ModeCommand(self.mode.seq + 1, now, at, f.name, _COMMANDS[command],
+                                    f.T, f.t)
+            self.mode_field = f
+            self._publish_mode()
+            self.recorder.event("mode", seq=self.mode.seq, name=f.name, command=command,
+                                params=params or {}, activate_at=at, issued=now,
+                                T=[list(r) for r in f.T], t=list(f.t), reason=reason)
+            return self.mode
+
+    def _publish_mode(self) -> None:
+        if self.session is not None:
+            self.session.put(self.keys.mode, encode(self.mode))
+        self.last_publish = time.monotonic()
+
+    # ------------------------------------------------------------------ bus callbacks
+    def _on_state(self, sample) -> None:
+        try:
+            s = decode_state(sample.payload)
+        except DecodeError as exc:
+            self.drops.drop(str(exc))
+            return
+        view = self.agents.get(s.id)
+        if view is None or self.keys.agent_of(str(sample.key_expr)) != s.id:
+            self.drops.drop(f"state of agent {s.id} on key {sample.key_expr}")
+            return
+        if view.state is None or s.t >= view.state.t:
+            view.state, view.state_rx = s, time.time()
+
+    def _on_status(self, sample) -> None:
+        try:
+            s = decode_status(sample.payload)
+        except DecodeError as exc:
+            self.drops.drop(str(exc))
+            return
+        view = self.agents.get(s.id)
+        if view is None:
+            self.drops.drop(f"status of unknown agent {s.id}")
+            return
+        view.status, view.status_rx = s, time.time()
+        self.recorder.status(s)
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        aid = self.keys.agent_of(str(sample.key_expr))
+        if aid is None or aid not in self.agents:
+            return
+        view = self.agents[aid]
+        if sample.kind == zenoh.SampleKind.PUT:
+            view.alive = view.seen_alive = True
+            self.recorder.event("alive", agent=aid)
+        else:
+            view.alive = False
+            self.recorder.event("gone", agent=aid)
+
+    def _on_mode_query(self, query) -> None:
+        with self.lock:
+            query.reply(self.keys.mode, encode(self.mode))
+
+    def _on_request(self, query) -> None:
+        try:
+            payload = query.payload
+            req = decode_request(payload if payload is not None else b"")
+        except DecodeError as exc:
+            self.drops.drop(str(exc))
+            query.reply(self.keys.gcs_request, encode(Reply(0, time.time(), False,
+                                                            f"bad request: {exc}")))
+            return
+        ok, message = True, ""
+        try:
+            if req.kind == RequestKind.MODE:
+                self.switch(req.name, dict(req.params), FLY, reason="operator request")
+                self.runner_hold_manual(req.name)
+                message = f"mode {req.name!r} (seq {self.mode.seq}) at {self.mode.activate_at:.2f}"
+            elif req.kind == RequestKind.LAND:
+                self.land("operator request")
+                message = "landing every agent"
+            elif req.kind == RequestKind.HOLD:
+                self.switch(self.mode_field.name, None, HOLD, reason="operator request")
+                self.runner_hold_manual("hold")
+                message = "holding"
+            elif req.kind == RequestKind.GET_MODE:
+                message = self.mode.name
+            elif req.kind == RequestKind.PING:
+                message = json.dumps(self.summary())
+        except ModeError as exc:
+            ok, message = False, str(exc)
+            self.recorder.event("refused", name=req.name, params=dict(req.params), reason=message)
+        except Exception as exc:  # a request must never kill the GCS
+            ok, message = False, f"GCS error: {exc!r}"
+        query.reply(self.keys.gcs_request,
+                    encode(Reply(req.seq, time.time(), ok, message, self.mode)))
+
+    def runner_hold_manual(self, what: str) -> None:
+        """An operator's mode/hold overrides the mission: it stops advancing (until land)."""
+        if not self.runner.finished:
+            self.recorder.event("phase", previous=self.runner.phase.name if self.runner.phase
+                                else None, phase=f"manual-{what}", reason="operator request")
+            self.runner.aborted = True
+            self.manual = True
+
+    def land(self, reason: str) -> None:
+        with self.lock:
+            if self.mode.command != Command.LAND:
+                self.switch(self.mode_field.name, None, LAND, reason=reason)
+            if not self.runner.finished or self.manual:
+                self.runner.index = len(self.mission.phases)
+                self.runner.aborted = True
+            self.landing = True
+
+    # ------------------------------------------------------------------ observation
+    def positions(self) -> tuple[np.ndarray | None, list[int]]:
+        """Latest positions (n x m, swarm frame) if every agent has reported one."""
+        ids = sorted(self.agents)
+        states = [self.agents[i].state for i in ids]
+        if any(s is None for s in states):
+            return None, []
+        P = np.array([s.position[: self.m] for s in states], dtype=float)
+        return P, ids
+
+    def observe(self, now: float) -> Observation:
+        P, _ = self.positions()
+        err = size = None
+        if P is not None:
+            from swarmctl.formation.shape import shape_error
+
+            err = shape_error(self.reference, P)
+            size = formation_size(P)
+        alive = airborne = landed = 0
+        lost: list[int] = []
+        for v in self.agents.values():
+            st = v.status
+            fresh = st is not None and now - v.status_rx < self.options.lost_after
+            if v.alive and fresh:
+                alive += 1
+            if st is not None and st.phase in AIRBORNE_PHASES and fresh:
+                airborne += 1
+            done = st is not None and st.phase in DONE_PHASES
+            if done or (v.seen_alive and not v.alive and self.landing):
+                landed += 1
+            gone = v.seen_alive and not v.alive
+            silent = st is not None and not fresh
+            if (gone or silent) and not done and not self.landing:
+                if not v.lost:
+                    v.lost = True
+                    why = "liveliness token gone" if gone else (
+                        f"no status for {now - v.status_rx:.1f} s")
+                    self.recorder.event("lost", agent=v.id, reason=why)
+                    print(f"GCS: agent {v.id} lost ({why})", flush=True)
+                lost.append(v.id)
+            if st is not None and set(st.stale) != set(v.stale_reported):
+                if st.stale:
+                    self.recorder.event("stale", agent=v.id, neighbours=list(st.stale))
+                v.stale_reported = frozenset(st.stale)
+        self.landed = landed
+        return Observation(now, alive, len(self.agents), airborne, err, size, tuple(lost))
+
+    def summary(self) -> dict[str, Any]:
+        now = time.time()
+        obs = self.last_obs
+        return {
+            "swarm": self.config.name,
+            "phase": self.runner.phase.name if self.runner.phase else (
+                "manual" if self.manual else "done"),
+            "mode": self.mode.name, "mode_seq": self.mode.seq,
+            "command": Command(self.mode.command).name.lower(),
+            "alive": obs.alive if obs else 0, "expected": len(self.agents),
+            "airborne": obs.airborne if obs else 0, "landed": self.landed,
+            "shape_error": obs.shape_error if obs else None,
+            "size": obs.size if obs else None,
+            "lost": list(obs.lost) if obs else [],
+            "dropped": self.drops.total, "t": now,
+        }
+
+    # ------------------------------------------------------------------ mission actions
+    def apply(self, tr: Transition) -> None:
+        print(f"GCS: phase {tr.previous} -> {tr.phase}: {tr.reason}", flush=True)
+        self.recorder.event("phase", previous=tr.previous, phase=tr.phase, reason=tr.reason,
+                            abort=tr.abort)
+        if tr.abort:
+            if self.mission.on_agent_lost == "land" or self.runner.command() == LAND:
+                self.land(tr.reason)
+            else:
+                self.switch(self.mode_field.name, None, HOLD, reason=tr.reason)
+            return
+        phase = self.runner.phase
+        if phase is None:
+            return
+        if phase.action == "mode":
+            try:
+                self.switch(phase.mode, phase.param_dict, FLY, kappa=phase.kappa,
+                            reason=f"phase {phase.name}")
+            except ModeError as exc:  # validated before take-off; defensive
+                self.recorder.event("refused", name=phase.mode, reason=str(exc))
+                self.switch(self.mode_field.name, None, HOLD, reason=str(exc))
+        elif phase.action == "hold":
+            self.switch(self.mode_field.name, None, HOLD, reason=f"phase {phase.name}")
+        elif phase.action == "land":
+            self.land(f"phase {phase.name}")
+
+    def tick(self) -> bool:
+        """One GCS period; False once the run is over."""
+        now = time.time()
+        obs = self.observe(now)
+        self.last_obs = obs
+        if self.options.record_states:
+            P, ids = self.positions()
+            if P is not None:
+                self.recorder.states(now, [self.agents[i].state for i in ids])
+        if not self.runner.finished:
+            for tr in self.runner.step(obs):
+                self.apply(tr)
+        if time.monotonic() - self.last_publish >= 1.0:
+            with self.lock:
+                self._publish_mode()
+        if self.landing:
+            everyone = all(
+                (v.status is not None and v.status.phase in DONE_PHASES)
+                or (v.seen_alive and not v.alive) or v.lost
+                for v in self.agents.values()
+            )
+            if everyone:
+                self.recorder.event("landed", reason="every agent landed or gone")
+                self.final_reason = "landed"
+                return not self.options.exit_when_done
+        return True
+
+    # ------------------------------------------------------------------ process
+    def bus_config(self) -> BusConfig:
+        o = self.options
+        return BusConfig(mode=o.bus_mode, connect=o.connect, listen=o.listen or None)
+
+    def run(self, ready_file: Path | None = None) -> int:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self.stop.set())
+        sys.setswitchinterval(0.0005)  # callbacks must not wait behind the main thread
+        with open_session(self.bus_config(), check=bool(self.options.connect),
+                          what="the ground station") as session:
+            self.session = session
+            subs = [
+                session.declare_subscriber(self.keys.all_states, self._on_state),
+                session.declare_subscriber(self.keys.all_status, self._on_status),
+                session.liveliness().declare_subscriber(self.keys.alive_agents, self._on_alive,
+                                                        history=True),
+            ]
+            queryables = [
+                session.declare_queryable(self.keys.mode, self._on_mode_query),
+                session.declare_queryable(self.keys.gcs_request, self._on_request),
+            ]
+            token = session.liveliness().declare_token(self.keys.alive_gcs)
+            try:
+                self._publish_mode()
+                self.recorder.event("gcs-ready", listen=list(self.options.listen),
+                                    mission=self.mission.name)
+                if ready_file is not None:
+                    ready_file.write_text(json.dumps({"listen": list(self.options.listen),
+                                                      "pid": _pid()}) + "\n")
+                print(f"GCS READY {json.dumps({'listen': list(self.options.listen)})}",
+                      flush=True)
+                self.apply(self.runner.start(time.time()))
+                next_t = time.monotonic()
+                while not self.stop.is_set():
+                    if not self.tick():
+                        break
+                    next_t += self.options.period
+                    self.stop.wait(max(0.0, next_t - time.monotonic()))
+                if self.stop.is_set():
+                    self.final_reason = self.final_reason or "stopped by signal"
+            finally:
+                self.recorder.event("gcs-exit", reason=self.final_reason,
+                                    summary=self.summary(), dropped=dict(self.drops.reasons))
+                self.recorder.close()
+                token.undeclare()
+                for q in queryables:
+                    q.undeclare()
+                for s in subs:
+                    s.undeclare()
+                self.session = None
+        return 0
+
+
+def _pid() -> int:
+    import os
+
+    return os.getpid()
+
+
+def is_airborne(state: AgentState | None) -> bool:
+    return state is not None and bool(state.flags & StateFlags.AIRBORNE)

@@ -1,0 +1,269 @@
+"""The run directory: its layout, the GCS's recorder, and readers for every record of a run.
+
+    runs/<UTC stamp>-<swarm>/             (or --run-dir DIR)
+      run.json                 launcher: config, ports, pids, start/end, exits, outcome
+      swarm.yaml, mission.yaml copies of the inputs
+      design.json              the full design (swarmctl design --json)
+      sim.json, sim-ready.json emulator config and its readiness report (E3, docs/emulator.md)
+      truth.csv, setpoints.csv emulator ground truth and every setpoint it received
+      agents/agent-<i>.json    settings of agent i (its row only; docs/agent.md)
+      agents/agent-<i>.csv/.log the agent's per-tick records and events
+      logs/<process>.log       stdout+stderr of every process
+      gcs/events.jsonl         GCS events: mode, phase, refused, alive, gone, lost, stale, landed
+      gcs/states.csv           every agent's latest bus state, sampled each GCS period
+      gcs/status.csv           every AgentStatus received
+      plots/*.png, summary.txt, summary.json   written by `swarmctl plot` / the demo
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmctl.bus.codec import AgentState, AgentStatus
+from swarmctl.errors import SwarmctlError
+
+
+class RunDirError(SwarmctlError):
+    """A run directory without the records asked for."""
+
+
+@dataclass(frozen=True)
+class RunLayout:
+    root: Path
+
+    @property
+    def run_json(self) -> Path:
+        return self.root / "run.json"
+
+    @property
+    def design(self) -> Path:
+        return self.root / "design.json"
+
+    @property
+    def sim_config(self) -> Path:
+        return self.root / "sim.json"
+
+    @property
+    def sim_ready(self) -> Path:
+        return self.root / "sim-ready.json"
+
+    @property
+    def truth(self) -> Path:
+        return self.root / "truth.csv"
+
+    @property
+    def setpoints(self) -> Path:
+        return self.root / "setpoints.csv"
+
+    @property
+    def agents(self) -> Path:
+        return self.root / "agents"
+
+    def agent_settings(self, i: int) -> Path:
+        return self.agents / f"agent-{i}.json"
+
+    def agent_csv(self, i: int) -> Path:
+        return self.agents / f"agent-{i}.csv"
+
+    @property
+    def logs(self) -> Path:
+        return self.root / "logs"
+
+    @property
+    def gcs(self) -> Path:
+        return self.root / "gcs"
+
+    @property
+    def events(self) -> Path:
+        return self.gcs / "events.jsonl"
+
+    @property
+    def states(self) -> Path:
+        return self.gcs / "states.csv"
+
+    @property
+    def status(self) -> Path:
+        return self.gcs / "status.csv"
+
+    @property
+    def gcs_ready(self) -> Path:
+        return self.gcs / "gcs-ready.json"
+
+    @property
+    def plots(self) -> Path:
+        return self.root / "plots"
+
+
+def new_run_dir(base: Path, name: str) -> Path:
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    path = base / f"{stamp}-{name}"
+    k = 1
+    while path.exists():
+        k += 1
+        path = base / f"{stamp}-{name}-{k}"
+    return path
+
+
+STATE_COLUMNS = ["t", "id", "t_state", "x", "y", "z", "vx", "vy", "vz", "flags"]
+STATUS_COLUMNS = ["t_rx", "id", "seq", "t", "phase", "mode_seq", "ticks", "speed_clips",
+                  "fence_clips", "stale_ticks", "dropped", "overruns", "latency_last",
+                  "latency_max", "stale", "note"]
+
+
+class RunRecorder:
+    """Append-only GCS records; thread-safe (bus callbacks write statuses and events)."""
+
+    def __init__(self, root: Path) -> None:
+        self.layout = RunLayout(Path(root))
+        self.layout.gcs.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._events = open(self.layout.events, "a", buffering=1)
+        self._states = open(self.layout.states, "w", newline="")
+        self._status = open(self.layout.status, "w", newline="")
+        self._sw = csv.writer(self._states)
+        self._tw = csv.writer(self._status)
+        self._sw.writerow(STATE_COLUMNS)
+        self._tw.writerow(STATUS_COLUMNS)
+        self._closed = False
+        self._last_flush = time.monotonic()
+
+    def event(self, kind: str, **fields: Any) -> None:
+        rec = {"t": time.time(), "kind": kind, **fields}
+        with self._lock:
+            if not self._closed:
+                self._events.write(json.dumps(rec, default=_jsonable) + "\n")
+
+    def states(self, t: float, states: Sequence[AgentState]) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            for s in states:
+                self._sw.writerow([f"{t:.4f}", s.id, f"{s.t:.4f}",
+                                   *(f"{v:.4f}" for v in s.position),
+                                   *(f"{v:.4f}" for v in s.velocity), s.flags])
+            self._maybe_flush()
+
+    def status(self, s: AgentStatus) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._tw.writerow([f"{time.time():.4f}", s.id, s.seq, f"{s.t:.4f}", s.phase.name,
+                               s.mode_seq, s.ticks, s.speed_clips, s.fence_clips, s.stale_ticks,
+                               s.dropped, s.overruns, f"{s.latency_last:.6f}",
+                               f"{s.latency_max:.6f}", " ".join(map(str, s.stale)), s.note])
+
+    def _maybe_flush(self) -> None:
+        if time.monotonic() - self._last_flush > 1.0:
+            self._states.flush()
+            self._status.flush()
+            self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            for f in (self._events, self._states, self._status):
+                f.flush()
+                f.close()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, frozenset | set | tuple):
+        return list(value)
+    return str(value)
+
+
+# ---------------------------------------------------------------------------- readers
+def read_events(root: Path, kind: str | None = None) -> list[dict[str, Any]]:
+    path = RunLayout(Path(root)).events
+    if not path.is_file():
+        raise RunDirError(f"{path}: no GCS events; is {root} a run directory of `swarmctl run`?")
+    out = []
+    for line in path.read_text().splitlines():
+        if line.strip():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a crash
+            if kind is None or rec.get("kind") == kind:
+                out.append(rec)
+    return out
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """A numeric CSV with a header -> {column: array}; non-numeric columns stay strings."""
+    if not Path(path).is_file():
+        raise RunDirError(f"{path}: not found; the process that writes it did not run or crashed "
+                          "early (see logs/)")
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise RunDirError(f"{path}: empty")
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    out: dict[str, np.ndarray] = {}
+    for k, name in enumerate(header):
+        col = [r[k] for r in body]
+        try:
+            out[name] = np.array([float(v) if v != "" else np.nan for v in col], dtype=float)
+        except ValueError:
+            out[name] = np.array(col, dtype=object)
+    return out
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """Positions/velocities of every agent on one time grid: times (T,), pos/vel (T, n, 3)."""
+
+    times: np.ndarray
+    ids: tuple[int, ...]
+    positions: np.ndarray
+    velocities: np.ndarray
+
+
+def tracks_from_columns(cols: dict[str, np.ndarray], t: str, aid: str,
+                        pos: Iterable[str], vel: Iterable[str]) -> Tracks:
+    """Long-format rows (one per agent and sample) -> Tracks on the union time grid of agent 1,
+    each agent interpolated onto it (their samples are not simultaneous)."""
+    ids = tuple(sorted({int(v) for v in cols[aid]}))
+    pos, vel = list(pos), list(vel)
+    per = {}
+    for i in ids:
+        sel = cols[aid] == i
+        order = np.argsort(cols[t][sel])
+        per[i] = (cols[t][sel][order], np.stack([cols[c][sel][order] for c in pos], axis=1),
+                  np.stack([cols[c][sel][order] for c in vel], axis=1))
+    start = max(per[i][0][0] for i in ids)
+    end = min(per[i][0][-1] for i in ids)
+    grid = per[ids[0]][0]
+    grid = grid[(grid >= start) & (grid <= end)]
+    P = np.stack([np.stack([np.interp(grid, per[i][0], per[i][1][:, k]) for k in range(3)], 1)
+                  for i in ids], axis=1)
+    V = np.stack([np.stack([np.interp(grid, per[i][0], per[i][2][:, k]) for k in range(3)], 1)
+                  for i in ids], axis=1)
+    return Tracks(grid, ids, P, V)
+
+
+def read_gcs_states(root: Path) -> Tracks:
+    cols = read_csv(RunLayout(Path(root)).states)
+    return tracks_from_columns(cols, "t", "id", ("x", "y", "z"), ("vx", "vy", "vz"))
+
+
+def read_run_json(root: Path) -> dict[str, Any]:
+    path = RunLayout(Path(root)).run_json
+    if not path.is_file():
+        raise RunDirError(f"{path}: not found; give a run directory written by `swarmctl run`")
+    return json.loads(path.read_text())
