@@ -1,0 +1,82 @@
+"""What the emulator writes into the run directory: truth.csv, setpoints.csv, events.csv, tlogs.
+
+truth.csv     one row per vehicle at a fixed rate: true state in the common ENU frame
+setpoints.csv every SET_POSITION_TARGET_* received, applied or with the reason it was ignored
+events.csv    arm/disarm, mode changes, takeoff/landing, failsafes, kills, parameter changes
+Rows are buffered and flushed every second and on exit (SIGTERM/SIGINT).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim.errors import SimError
+
+TRUTH_HEADER = ["time_unix", "time_s", "sysid", "east", "north", "up", "v_east", "v_north", "v_up",
+                "yaw_deg", "armed", "mode", "landed_state", "alive"]
+SETPOINT_HEADER = ["time_unix", "time_s", "sysid", "type_mask", "frame", "x", "y", "z", "vx", "vy",
+                   "vz", "yaw", "yaw_rate", "applied", "detail"]
+EVENT_HEADER = ["time_unix", "time_s", "sysid", "event", "detail"]
+
+
+class Records:
+    def __init__(self, run_dir: Path, start_unix: float, start_mono: float) -> None:
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            self._files = {name: open(run_dir / f"{name}.csv", "w", newline="")
+                           for name in ("truth", "setpoints", "events")}
+        except OSError as exc:
+            raise SimError(f"cannot write the run directory {run_dir}: {exc.strerror}; "
+                           "give a writable --run-dir") from None
+        self._writers = {name: csv.writer(f) for name, f in self._files.items()}
+        self._writers["truth"].writerow(TRUTH_HEADER)
+        self._writers["setpoints"].writerow(SETPOINT_HEADER)
+        self._writers["events"].writerow(EVENT_HEADER)
+        self.start_unix = start_unix
+        self.start_mono = start_mono
+        self.run_dir = run_dir
+        self.tlogs: dict[int, object] = {}
+
+    def _stamp(self) -> tuple[str, str]:
+        t = time.monotonic() - self.start_mono
+        return f"{self.start_unix + t:.3f}", f"{t:.3f}"
+
+    def truth(self, sysids, fleet, modes: list[str], landed_state, alive) -> None:
+        unix, rel = self._stamp()
+        p, v = fleet.pos, fleet.gvel
+        yaw = np.degrees(fleet.yaw)
+        w = self._writers["truth"]
+        armed = fleet.armed
+        for k, sysid in enumerate(sysids):
+            w.writerow((unix, rel, sysid, f"{p[k, 0]:.3f}", f"{p[k, 1]:.3f}", f"{p[k, 2]:.3f}",
+                        f"{v[k, 0]:.3f}", f"{v[k, 1]:.3f}", f"{v[k, 2]:.3f}", f"{yaw[k]:.1f}",
+                        int(armed[k]), modes[k], int(landed_state[k]), int(alive[k])))
+
+    def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
+        unix, rel = self._stamp()
+        fields = ("x", "y", "z", "vx", "vy", "vz", "yaw", "yaw_rate")
+        values = [f"{getattr(msg, k, float('nan')):.4g}" for k in fields]
+        self._writers["setpoints"].writerow(
+            (unix, rel, sysid, getattr(msg, "type_mask", ""), getattr(msg, "coordinate_frame", ""),
+             *values, int(applied), detail))
+
+    def event(self, sysid: int, event: str, detail: str) -> None:
+        unix, rel = self._stamp()
+        self._writers["events"].writerow((unix, rel, sysid, event, detail))
+
+    def tlog(self, sysid: int):
+        if sysid not in self.tlogs:
+            self.tlogs[sysid] = open(self.run_dir / f"vehicle-{sysid}.tlog", "wb")
+        return self.tlogs[sysid]
+
+    def flush(self) -> None:
+        for f in (*self._files.values(), *self.tlogs.values()):
+            f.flush()
+
+    def close(self) -> None:
+        for f in (*self._files.values(), *self.tlogs.values()):
+            f.close()

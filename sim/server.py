@@ -1,0 +1,381 @@
+"""The emulator process: one event loop for N vehicles.
+
+A selector waits on every vehicle socket and the control socket; a fixed-rate tick integrates
+the physics for all vehicles at once (numpy), runs the autopilots' periodic checks, and sends the
+telemetry that is due, one vectorised batch per message type and link. Rates are kept by
+next_due += interval, so they hold on average even when a tick is late.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim.autopilot import ACCEPTED, DENIED, UNSUPPORTED, AutopilotState, Vehicle
+from sim.config import SimConfig
+from sim.flavours import FLAVOURS
+from sim.link import DelayQueue, Endpoint
+from sim.physics import Fleet
+from sim.records import Records
+from sim.telemetry import BY_ID, PACKERS, STREAMS, Reporter, landed_state
+
+LINKS = ("offboard", "gcs")
+AUTOPILOT_VERSION_ID = 148
+HOME_POSITION_ID = 242
+# MAVLINK2 | SET_POSITION_TARGET_LOCAL_NED | COMMAND_INT | PARAM_FLOAT | SET_ATTITUDE_TARGET
+CAPABILITIES = 8192 | 128 | 8 | 2 | 64 | 4
+
+
+class Emulator:
+    def __init__(self, cfg: SimConfig, run_dir: Path, out=None) -> None:
+        self.cfg = cfg
+        self.out = out or sys.stdout
+        self.flavour = FLAVOURS[cfg.flavour]
+        self.run_dir = run_dir
+        self.n = n = len(cfg.vehicles)
+        self.sysids = np.array([v.sysid for v in cfg.vehicles])
+        self.rng = np.random.default_rng()
+        self.start_mono = time.monotonic()
+        self.start_unix = time.time()
+        self.records = Records(run_dir, self.start_unix, self.start_mono)
+        homes = np.array([v.home for v in cfg.vehicles], float)
+        self.fleet = Fleet(homes, np.array([v.yaw_deg for v in cfg.vehicles]),
+                           np.array([v.faults.wind for v in cfg.vehicles], float))
+        self.state = AutopilotState(n, self.flavour.autopilot)
+        noise = np.array([v.faults.position_noise for v in cfg.vehicles])
+        self.reporter = Reporter(self.fleet, self.state, cfg.origin, noise, self.rng)
+        self.delays = DelayQueue()
+        self.alive = np.ones(n, bool)
+        self.foreign = np.zeros(n, np.int64)
+        self.seq = np.zeros((n, 2), np.int64)
+        self.encoder = mav.MAVLink(None, 0, 1)
+        self.endpoints: list[list[Endpoint | None]] = [[None] * n, [None] * n]
+        self.vehicles = [Vehicle(k, v.sysid, self.flavour, self.fleet, self.state, cfg.origin,
+                                 self, cfg.params) for k, v in enumerate(cfg.vehicles)]
+        self.selector = selectors.DefaultSelector()
+        self.stopping = False
+        self.control: socket.socket | None = None
+        # telemetry schedule: interval[i, link, stream] in seconds (inf = off)
+        m = len(STREAMS)
+        self.interval = np.full((n, 2, m), np.inf)
+        for k, s in enumerate(STREAMS):
+            self.interval[:, 0, k] = 1.0 / s.offboard_hz if s.offboard_hz else np.inf
+            self.interval[:, 1, k] = 1.0 / s.gcs_hz if s.gcs_hz else np.inf
+        for row, v in enumerate(cfg.vehicles):
+            for name, hz in v.rates.items():
+                k = [s.name for s in STREAMS].index(name)
+                self.interval[row, 0, k] = 1.0 / hz if hz > 0 else np.inf
+        self.default_interval = self.interval.copy()
+        self.next_due = np.where(np.isinf(self.interval), np.inf, self.start_mono)
+        self.sent_by_stream = np.zeros((2, m), np.int64)
+
+    # -- start-up ---------------------------------------------------------------------------
+    def bind(self) -> None:
+        """Bind every socket (SimError on a collision) before anything is announced."""
+        try:
+            for row, v in enumerate(self.cfg.vehicles):
+                tlog = self.records.tlog(v.sysid) if self.cfg.tlog else None
+                ep = Endpoint(v.sysid, "offboard", v.ports.local, v.ports.client, v.faults,
+                              self.rng, self.delays, tlog)
+                ep.row, ep.link_index = row, 0
+                self.endpoints[0][row] = ep
+                self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+                if v.ports.gcs:
+                    ep = Endpoint(v.sysid, "gcs", v.ports.gcs_local, v.ports.gcs, v.faults,
+                                  self.rng, self.delays, tlog)
+                    ep.row, ep.link_index = row, 1
+                    self.endpoints[1][row] = ep
+                    self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+                else:
+                    self.interval[row, 1, :] = np.inf
+                    self.next_due[row, 1, :] = np.inf
+            self.control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                self.control.bind(("127.0.0.1", self.cfg.control_port))
+            except OSError as exc:
+                from sim.errors import SimError
+
+                raise SimError(f"control port 127.0.0.1:{self.cfg.control_port} is unavailable "
+                               f"({exc.strerror}); pick another --control-port or 0") from None
+            self.control.setblocking(False)
+            self.selector.register(self.control, selectors.EVENT_READ, None)
+        except BaseException:
+            self.close()
+            raise
+
+    def ready_info(self) -> dict:
+        vehicles = []
+        for row, v in enumerate(self.cfg.vehicles):
+            off, gcs = self.endpoints[0][row], self.endpoints[1][row]
+            lat, lon, alt = self.cfg.origin.to_global(*v.home)
+            vehicles.append({
+                "sysid": v.sysid, "compid": 1,
+                "url": f"udpin:127.0.0.1:{v.ports.client}",
+                "mavsdk_url": f"udpin://127.0.0.1:{v.ports.client}",
+                "client_port": v.ports.client,
+                "vehicle_port": off.local_port,
+                "gcs_url": f"udpin:127.0.0.1:{v.ports.gcs}" if gcs else None,
+                "gcs_vehicle_port": gcs.local_port if gcs else None,
+                "home": {"east": v.home[0], "north": v.home[1], "up": v.home[2],
+                         "lat": float(lat), "lon": float(lon), "alt": float(alt)},
+            })
+        o = self.cfg.origin
+        return {"pid": os.getpid(), "flavour": self.flavour.name,
+                "origin": {"lat": o.lat, "lon": o.lon, "alt": o.alt},
+                "control": f"udp:127.0.0.1:{self.control.getsockname()[1]}",
+                "run_dir": str(self.run_dir), "vehicles": vehicles}
+
+    def announce(self) -> None:
+        info = self.ready_info()
+        text = json.dumps(info)
+        tmp = self.run_dir / "sim-ready.json.tmp"
+        tmp.write_text(json.dumps(info, indent=2) + "\n")
+        os.replace(tmp, self.run_dir / "sim-ready.json")
+        self.out.write(f"SIM READY {text}\n")
+        self.out.flush()
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run(self, duration: float | None = None) -> None:
+        dt = 1.0 / self.cfg.tick_rate
+        truth_dt = 1.0 / self.cfg.truth_rate if self.cfg.truth_rate > 0 else math.inf
+        next_tick = time.monotonic()
+        next_truth = next_tick
+        next_flush = next_tick + 1.0
+        next_checks = next_tick
+        end = next_tick + duration if duration else math.inf
+        die_at = [(self.start_mono + v.faults.die_at, row)
+                  for row, v in enumerate(self.cfg.vehicles) if v.faults.die_at is not None]
+        while not self.stopping:
+            now = time.monotonic()
+            wake = next_tick
+            nd = self.delays.next_due()
+            if nd is not None and nd < wake:
+                wake = nd
+            for key, _ in self.selector.select(max(0.0, wake - now)):
+                if key.data is None:
+                    self._control()
+                else:
+                    key.data.receive(self._dispatch)
+            now = time.monotonic()
+            self.delays.run_due(now)
+            if now < next_tick:
+                continue
+            behind = int((now - next_tick) / dt)
+            if behind > 10:  # overloaded: skip ahead rather than spiral
+                next_tick = now
+                behind = 0
+            for _ in range(behind + 1):
+                self.fleet.step(dt)
+                next_tick += dt
+            if now >= next_checks:
+                next_checks = now + 0.05
+                for vehicle in self.vehicles:
+                    if vehicle.alive:
+                        vehicle.tick(now)
+                for t, row in die_at:
+                    if now >= t and self.alive[row]:
+                        self.kill(row, "die_at")
+            self._telemetry(now)
+            if now >= next_truth:
+                next_truth = max(next_truth + truth_dt, now)
+                self._truth()
+            if now >= next_flush:
+                next_flush = now + 1.0
+                self.records.flush()
+            if now >= end:
+                break
+
+    def _truth(self) -> None:
+        modes = [v.mode.name for v in self.vehicles]
+        self.records.truth(self.sysids, self.fleet, modes,
+                           landed_state(self.fleet, np.arange(self.n)), self.alive)
+
+    def _telemetry(self, now: float) -> None:
+        boot_ms = int((now - self.start_mono) * 1000) & 0xFFFFFFFF
+        for link in (0, 1):
+            due_all = (self.next_due[:, link, :] <= now) & self.alive[:, None]
+            if not due_all.any():
+                continue
+            eps = self.endpoints[link]
+            for k in np.flatnonzero(due_all.any(axis=0)):
+                idx = np.flatnonzero(due_all[:, k])
+                self._send_stream(link, k, idx, boot_ms)
+                nd = self.next_due[idx, link, k] + self.interval[idx, link, k]
+                late = nd < now
+                nd[late] = now + self.interval[idx[late], link, k]
+                self.next_due[idx, link, k] = nd
+            del eps
+
+    def _send_stream(self, link: int, k: int, idx: np.ndarray, boot_ms: int) -> None:
+        eps = self.endpoints[link]
+        payload = self.reporter.build(k, idx, boot_ms)
+        frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link])
+        self.seq[idx, link] += 1
+        for row, frame in zip(idx.tolist(), frames, strict=True):
+            ep = eps[row]
+            if ep is not None:
+                ep.send(frame)
+        self.sent_by_stream[link, k] += len(frames)
+
+    # -- services the autopilots use ----------------------------------------------------------
+    def send(self, ep: Endpoint, msg) -> None:
+        enc = self.encoder
+        enc.srcSystem = int(self.sysids[ep.row])
+        enc.seq = int(self.seq[ep.row, ep.link_index]) % 256
+        frame = msg.pack(enc)
+        self.seq[ep.row, ep.link_index] += 1
+        ep.send(frame)
+
+    def heartbeat_now(self, row: int) -> None:
+        if not self.alive[row]:
+            return
+        boot_ms = int((time.monotonic() - self.start_mono) * 1000) & 0xFFFFFFFF
+        for link in (0, 1):
+            if self.endpoints[link][row] is not None:
+                self._send_stream(link, 0, np.array([row]), boot_ms)
+
+    def statustext(self, ep: Endpoint, row: int, text: str) -> None:
+        self.send(ep, mav.MAVLink_statustext_message(4, text.encode()[:50]))
+
+    def event(self, sysid: int, event: str, detail: str) -> None:
+        self.records.event(sysid, event, detail)
+
+    def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
+        self.records.setpoint(sysid, msg, applied, detail)
+
+    def count_foreign(self, row: int) -> None:
+        self.foreign[row] += 1
+
+    def after_command(self, row, ep, cmd, p, result) -> None:
+        pass
+
+    def set_interval(self, row: int, ep: Endpoint, msgid: float, interval_us: float):
+        k = BY_ID.get(int(msgid)) if math.isfinite(msgid) else None
+        if k is None:
+            return UNSUPPORTED, f"SET_MESSAGE_INTERVAL: message {msgid:g} is not streamed"
+        link = ep.link_index
+        if interval_us == 0:
+            self.interval[row, link, k] = self.default_interval[row, link, k]
+        elif interval_us < 0:
+            self.interval[row, link, k] = np.inf
+        elif math.isfinite(interval_us):
+            self.interval[row, link, k] = max(interval_us * 1e-6, 1.0 / self.cfg.tick_rate)
+        else:
+            return DENIED, "SET_MESSAGE_INTERVAL: interval must be finite"
+        self.next_due[row, link, k] = time.monotonic()
+        return ACCEPTED, ""
+
+    def request_message(self, row: int, ep: Endpoint, msgid: float):
+        msgid = int(msgid) if math.isfinite(msgid) else -1
+        if msgid == AUTOPILOT_VERSION_ID:
+            self.delays.push(0.0, self._send_version, ep)
+            return ACCEPTED, ""
+        k = BY_ID.get(msgid)
+        if k is None:
+            return UNSUPPORTED, ""
+        boot_ms = int((time.monotonic() - self.start_mono) * 1000) & 0xFFFFFFFF
+        self.delays.push(0.0, self._send_stream, ep.link_index, k, np.array([row]), boot_ms)
+        return ACCEPTED, ""
+
+    def _send_version(self, ep: Endpoint) -> None:
+        version = (4 << 24) | (5 << 16) | (0 << 8) | 255 if self.flavour.name == "ardupilot" \
+            else (1 << 24) | (15 << 16) | (0 << 8) | 255
+        sysid = int(self.sysids[ep.row])
+        self.send(ep, mav.MAVLink_autopilot_version_message(
+            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740 + sysid,
+            sysid, [0] * 18))
+
+    # -- control channel ------------------------------------------------------------------------
+    def kill(self, row: int, why: str) -> None:
+        self.alive[row] = False
+        self.vehicles[row].alive = False
+        for link in (0, 1):
+            ep = self.endpoints[link][row]
+            if ep is not None:
+                ep.alive = False
+        self.event(int(self.sysids[row]), "killed", why)
+
+    def revive(self, row: int, why: str) -> None:
+        self.alive[row] = True
+        self.vehicles[row].alive = True
+        for link in (0, 1):
+            ep = self.endpoints[link][row]
+            if ep is not None:
+                ep.alive = True
+        self.next_due[row] = time.monotonic()
+        self.event(int(self.sysids[row]), "revived", why)
+
+    def _row(self, sysid: int) -> int | None:
+        hits = np.flatnonzero(self.sysids == sysid)
+        return int(hits[0]) if hits.size else None
+
+    def _control(self) -> None:
+        while True:
+            try:
+                data, addr = self.control.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                continue
+            reply = self.control_command(data.decode(errors="replace").strip())
+            try:
+                self.control.sendto(json.dumps(reply).encode(), addr)
+            except OSError:
+                pass
+
+    def control_command(self, line: str) -> dict:
+        """`kill SYSID`, `revive SYSID`, `status`, `stop` -> a JSON-able reply."""
+        words = line.split()
+        if not words:
+            return {"ok": False, "error": "empty command; use kill/revive SYSID, status or stop"}
+        verb = words[0].lower()
+        if verb in ("kill", "revive") and len(words) == 2 and words[1].isdigit():
+            row = self._row(int(words[1]))
+            if row is None:
+                return {"ok": False, "error": f"no vehicle with sysid {words[1]}"}
+            (self.kill if verb == "kill" else self.revive)(row, "control channel")
+            return {"ok": True, "sysid": int(words[1]), "alive": bool(self.alive[row])}
+        if verb == "status":
+            return {"ok": True, "vehicles": [
+                {"sysid": v.sysid, "alive": v.alive, "armed": v.armed, "mode": v.mode.name,
+                 "landed": v.landed, "setpoints_applied": v.setpoints_applied,
+                 "setpoints_ignored": v.setpoints_ignored,
+                 "foreign_ignored": int(self.foreign[v.i])} for v in self.vehicles]}
+        if verb == "stop":
+            self.stopping = True
+            return {"ok": True}
+        return {"ok": False, "error": f"unknown command {line!r}; use kill/revive SYSID, status, "
+                                      "or stop"}
+
+    def _dispatch(self, msg, ep: Endpoint) -> None:
+        self.vehicles[ep.row].handle(msg, ep)
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def install_signals(self) -> None:
+        def stop(signum, frame):
+            self.stopping = True
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+
+    def close(self) -> None:
+        for link in self.endpoints:
+            for ep in link:
+                if ep is not None:
+                    ep.close()
+        if self.control is not None:
+            self.control.close()
+        self.selector.close()
+        self._truth()
+        self.records.flush()
+        self.records.close()

@@ -1,0 +1,141 @@
+"""Periodic telemetry: which messages stream, at what default rate, and their payloads.
+
+Each vehicle's local NED frame has its origin at the vehicle's home (as on a real autopilot, whose
+EKF origin is where it booted): x = north - home_n, y = east - home_e, z = -(up - home_u).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim.frames import BatchPacker, MessageSpec
+
+# SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, geofence, battery, pre-arm checks pass
+SENSORS = 0x01 | 0x02 | 0x04 | 0x08 | 0x20 | 0x100000 | 0x2000000 | 0x10000000
+
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A periodic message with its default rates (Hz) on the offboard and the GCS link."""
+
+    name: str
+    message_class: type
+    offboard_hz: float
+    gcs_hz: float
+
+
+STREAMS = (
+    Stream("HEARTBEAT", mav.MAVLink_heartbeat_message, 1.0, 1.0),
+    Stream("SYS_STATUS", mav.MAVLink_sys_status_message, 1.0, 1.0),
+    Stream("EXTENDED_SYS_STATE", mav.MAVLink_extended_sys_state_message, 2.0, 1.0),
+    Stream("LOCAL_POSITION_NED", mav.MAVLink_local_position_ned_message, 50.0, 5.0),
+    Stream("GLOBAL_POSITION_INT", mav.MAVLink_global_position_int_message, 10.0, 5.0),
+    Stream("ATTITUDE", mav.MAVLink_attitude_message, 20.0, 5.0),
+    Stream("POSITION_TARGET_LOCAL_NED", mav.MAVLink_position_target_local_ned_message, 10.0, 1.0),
+    Stream("HOME_POSITION", mav.MAVLink_home_position_message, 0.2, 0.2),
+)
+TELEMETRY = {s.name: s for s in STREAMS}
+BY_ID = {s.message_class.id: k for k, s in enumerate(STREAMS)}
+PACKERS = [BatchPacker(MessageSpec.of(s.message_class)) for s in STREAMS]
+
+
+class Reporter:
+    """Fills payload arrays for a subset of vehicles from the fleet and autopilot state."""
+
+    def __init__(self, fleet, state, origin, noise_sigma: np.ndarray, rng) -> None:
+        self.fleet = fleet
+        self.state = state  # autopilot arrays: custom_mode, base_mode, system_status, sp_*
+        self.origin = origin
+        self.noise = noise_sigma
+        self.rng = rng
+
+    def local(self, idx: np.ndarray, noisy: bool = True):
+        f = self.fleet
+        rel = f.pos[idx] - f.home[idx]
+        sigma = self.noise[idx]
+        if noisy and sigma.any():
+            rel = rel + self.rng.normal(size=rel.shape) * sigma[:, None]
+        return rel
+
+    def build(self, k: int, idx: np.ndarray, boot_ms: int) -> np.ndarray:
+        f, s = self.fleet, self.state
+        p = PACKERS[k].payload(idx.size)
+        name = STREAMS[k].name
+        if name == "HEARTBEAT":
+            p["custom_mode"] = s.custom_mode[idx]
+            p["type"] = 2
+            p["autopilot"] = s.autopilot
+            p["base_mode"] = s.base_mode[idx]
+            p["system_status"] = np.where(f.armed[idx], 4, 3)
+            p["mavlink_version"] = 3
+        elif name == "LOCAL_POSITION_NED":
+            rel = self.local(idx)
+            p["time_boot_ms"] = boot_ms
+            p["x"], p["y"], p["z"] = rel[:, 1], rel[:, 0], -rel[:, 2]
+            v = f.gvel[idx]
+            p["vx"], p["vy"], p["vz"] = v[:, 1], v[:, 0], -v[:, 2]
+        elif name == "GLOBAL_POSITION_INT":
+            rel = self.local(idx)
+            absolute = rel + f.home[idx]
+            lat, lon, alt = self.origin.to_global(absolute[:, 0], absolute[:, 1], absolute[:, 2])
+            v = f.gvel[idx]
+            p["time_boot_ms"] = boot_ms
+            p["lat"] = np.round(lat * 1e7)
+            p["lon"] = np.round(lon * 1e7)
+            p["alt"] = np.round(alt * 1000)
+            p["relative_alt"] = np.round(rel[:, 2] * 1000)
+            p["vx"] = np.round(v[:, 1] * 100)
+            p["vy"] = np.round(v[:, 0] * 100)
+            p["vz"] = np.round(-v[:, 2] * 100)
+            p["hdg"] = np.round(np.degrees(f.yaw[idx]) * 100) % 36000
+        elif name == "ATTITUDE":
+            p["time_boot_ms"] = boot_ms
+            p["roll"] = f.roll[idx]
+            p["pitch"] = f.pitch[idx]
+            p["yaw"] = np.angle(np.exp(1j * f.yaw[idx]))
+            p["yawspeed"] = f.yaw_rate[idx]
+        elif name == "SYS_STATUS":
+            volts, amps, remaining = f.battery()
+            for key in ("onboard_control_sensors_present", "onboard_control_sensors_enabled",
+                        "onboard_control_sensors_health"):
+                p[key] = SENSORS
+            p["load"] = 200
+            p["voltage_battery"] = np.round(volts[idx] * 1000)
+            p["current_battery"] = np.round(amps[idx] * 100)
+            p["battery_remaining"] = np.round(remaining[idx])
+        elif name == "EXTENDED_SYS_STATE":
+            p["landed_state"] = landed_state(f, idx)
+        elif name == "POSITION_TARGET_LOCAL_NED":
+            rel = f.p_sp[idx] - f.home[idx]
+            p["time_boot_ms"] = boot_ms
+            p["coordinate_frame"] = 1
+            p["type_mask"] = s.sp_type_mask[idx]
+            p["x"], p["y"], p["z"] = rel[:, 1], rel[:, 0], -rel[:, 2]
+            v = f.v_sp[idx]
+            p["vx"], p["vy"], p["vz"] = v[:, 1], v[:, 0], -v[:, 2]
+            p["yaw"] = np.nan_to_num(np.angle(np.exp(1j * f.yaw_sp[idx])))
+            p["yaw_rate"] = np.nan_to_num(f.yaw_rate_sp[idx])
+        elif name == "HOME_POSITION":
+            h = f.home[idx]
+            lat, lon, alt = self.origin.to_global(h[:, 0], h[:, 1], h[:, 2])
+            p["latitude"] = np.round(lat * 1e7)
+            p["longitude"] = np.round(lon * 1e7)
+            p["altitude"] = np.round(alt * 1000)
+            p["q"] = (1.0, 0.0, 0.0, 0.0)
+            p["time_usec"] = boot_ms * 1000
+        return p
+
+
+def landed_state(f, idx: np.ndarray) -> np.ndarray:
+    from sim.physics import LAND
+
+    out = np.full(idx.size, LANDED_IN_AIR, np.uint8)
+    out[f.taking_off[idx]] = LANDED_TAKEOFF
+    out[f.ctrl[idx] == LAND] = LANDED_LANDING
+    out[f.landed[idx]] = LANDED_ON_GROUND
+    return out
