@@ -1,0 +1,53 @@
+"""Finding the running swarm for `swarmctl mode/status/land`: --run DIR, or --connect + --swarm,
+or the newest running run directory under runs/."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from swarmctl.errors import SwarmctlError
+
+
+def add_target_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", help="run directory of the swarm (default: newest under runs/)")
+    parser.add_argument("--connect", help="Zenoh endpoint of the swarm's hub/router")
+    parser.add_argument("--swarm", help="swarm name (with --connect)")
+    parser.add_argument("--timeout", type=float, default=3.0, help="reply timeout, s")
+
+
+def resolve_target(args: argparse.Namespace) -> tuple[str, tuple[str, ...]]:
+    """(swarm name, connect endpoints) of the swarm the command talks to."""
+    if args.connect:
+        if not args.swarm:
+            raise SwarmctlError("--connect needs --swarm NAME (the `name:` of the swarm config)")
+        return args.swarm, (args.connect,)
+    if args.run:
+        run_json = Path(args.run) / "run.json"
+        if not run_json.is_file():
+            raise SwarmctlError(f"{run_json}: not found; give the run directory printed by "
+                                "`swarmctl run` (it holds run.json)")
+    else:
+        candidates = sorted(Path("runs").glob("*/run.json"), key=lambda p: p.stat().st_mtime)
+        running = [p for p in candidates if _state(p) == "running"]
+        if not running:
+            raise SwarmctlError("no running swarm found under runs/; start one with `swarmctl "
+                                "run CONFIG`, or give --run DIR or --connect EP --swarm NAME")
+        run_json = running[-1]
+    info = json.loads(run_json.read_text())
+    return info["swarm"], (info["hub"],)
+
+
+def _state(path: Path) -> str:
+    try:
+        return json.loads(path.read_text()).get("state", "")
+    except (OSError, json.JSONDecodeError):
+        return ""
+
+
+def open_client(args: argparse.Namespace):
+    from swarmctl.gcs_client import GcsClient
+
+    swarm, connect = resolve_target(args)
+    return GcsClient.open(swarm, connect, timeout=args.timeout)

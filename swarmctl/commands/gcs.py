@@ -1,0 +1,49 @@
+"""`swarmctl gcs CONFIG --run-dir DIR [--design FILE] [--mission FILE | --mode NAME]`: the ground
+station process (normally started by `swarmctl run`; run it by hand for multi-host deployments)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", help="swarm config (YAML, docs/runtime.md)")
+    parser.add_argument("--run-dir", required=True, help="where the GCS writes its records")
+    parser.add_argument("--design", help="design JSON (default: compute it from the formation)")
+    parser.add_argument("--mission", help="mission YAML (default: the config's mission)")
+    parser.add_argument("--mode", help="no mission: take off, fly this mode, land")
+    parser.add_argument("--duration", type=float, help="with --mode: seconds before landing")
+    parser.add_argument("--listen", action="append", default=[],
+                        help="Zenoh endpoint the GCS listens on (the run's hub), repeatable")
+    parser.add_argument("--connect", action="append", default=[],
+                        help="Zenoh endpoint to connect to (a router), repeatable")
+    parser.add_argument("--bus-mode", choices=("peer", "router", "client"), default=None,
+                        help="peer hub (default with --listen), router, or client of a router")
+
+
+def run(args: argparse.Namespace) -> int:
+    from swarmctl.config.swarm import default_mission, load_mission, load_swarm
+    from swarmctl.gcs import GcsOptions, GroundStation
+    from swarmctl.launch import check_mission, compute_design
+    from swarmctl.modes import ModeBook
+    from swarmctl.runrecord import RunLayout
+
+    config = load_swarm(args.config)
+    design = (json.loads(Path(args.design).read_text()) if args.design
+              else compute_design(config.formation))
+    if args.mode or not (args.mission or config.mission):
+        mission = default_mission(args.mode, args.duration)
+        source = f"--mode {args.mode}"
+    else:
+        path = Path(args.mission) if args.mission else config.mission
+        mission, source = load_mission(path), str(path)
+    check_mission(mission, ModeBook(design, config.kappa), source)
+    listen = tuple(args.listen) or ((config.bus.hub,) if config.bus.hub else ())
+    connect = tuple(args.connect) or config.bus.connect
+    mode = args.bus_mode or ("client" if config.bus.mode == "client" and connect else "peer")
+    options = GcsOptions(run_dir=Path(args.run_dir), listen=listen, connect=connect,
+                         bus_mode=mode)
+    gcs = GroundStation(config, design, mission, options)
+    return gcs.run(ready_file=RunLayout(Path(args.run_dir)).gcs_ready)

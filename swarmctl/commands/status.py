@@ -1,0 +1,105 @@
+"""`swarmctl status [--watch]`: a table of the running swarm — agents alive, phase, position,
+speed, clips, stale links — plus the GCS's mode, mission phase and shape error."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import threading
+import time
+
+from swarmctl.commands._target import add_target_options, open_client
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_target_options(parser)
+    parser.add_argument("--watch", action="store_true", help="refresh every second until Ctrl-C")
+    parser.add_argument("--listen", type=float, default=1.2,
+                        help="seconds to listen for agent states before the first table")
+
+
+class _Collector:
+    def __init__(self, client) -> None:
+        from swarmctl.bus.codec import DecodeError, decode_state, decode_status
+
+        self.states: dict[int, object] = {}
+        self.status: dict[int, object] = {}
+        self.lock = threading.Lock()
+
+        def on_state(sample) -> None:
+            try:
+                s = decode_state(sample.payload)
+            except DecodeError:
+                return
+            with self.lock:
+                self.states[s.id] = s
+
+        def on_status(sample) -> None:
+            try:
+                s = decode_status(sample.payload)
+            except DecodeError:
+                return
+            with self.lock:
+                self.status[s.id] = s
+
+        keys = client.keys
+        self.subs = [client.session.declare_subscriber(keys.all_states, on_state),
+                     client.session.declare_subscriber(keys.all_status, on_status)]
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
+    lines = []
+    if summary:
+        err, size = summary.get("shape_error"), summary.get("size")
+        lines.append(
+            f"swarm {summary['swarm']}: phase {summary['phase']}, mode {summary['mode']} "
+            f"(seq {summary['mode_seq']}, {summary['command']}), alive {summary['alive']}/"
+            f"{summary['expected']}, airborne {summary['airborne']}, shape error "
+            f"{'-' if err is None else f'{err:.4f}'}, size "
+            f"{'-' if size is None else f'{size:.2f} m'}"
+            + (f", LOST {summary['lost']}" if summary.get("lost") else ""))
+    else:
+        lines.append("ground station: no answer")
+    lines.append(f"{'id':>3} {'phase':<18} {'x':>8} {'y':>8} {'z':>6} {'speed':>6} {'age':>5} "
+                 f"{'clips':>11} {'stale':<10} latency")
+    clipped = False
+    for i in sorted(set(states) | set(status)):
+        s, st = states.get(i), status.get(i)
+        pos = s.position if s else (math.nan,) * 3
+        speed = math.hypot(*s.velocity) if s else math.nan
+        age = now - s.t if s else math.nan
+        clips = f"{st.speed_clips}/{st.fence_clips}" if st else "-"
+        clipped |= bool(st and (st.speed_clips or st.fence_clips))
+        stale = ",".join(map(str, st.stale)) if st and st.stale else ""
+        lat = f"{st.latency_last * 1e3:.2f} ms" if st else "-"
+        lines.append(f"{i:>3} {st.phase.name if st else '?':<18} {pos[0]:8.2f} {pos[1]:8.2f} "
+                     f"{pos[2]:6.2f} {speed:6.2f} {age:5.2f} {clips:>11} {stale:<10} {lat}")
+    if clipped:
+        lines.append("note: clips (speed/fence) are per-agent and distort the shape; lower kappa")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    client = open_client(args)
+    col = _Collector(client)
+    try:
+        time.sleep(args.listen)
+        while True:
+            summary = client.ping()
+            with col.lock:
+                text = table(summary, dict(col.states), dict(col.status), time.time())
+            if args.watch:
+                print("\x1b[2J\x1b[H", end="")
+            print(text, flush=True)
+            if not args.watch:
+                return 0 if summary else 1
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        col.close()
+        client.close()

@@ -1,0 +1,408 @@
+"""Start, supervise and stop a whole swarm on one host: emulator -> GCS (bus hub) -> N agents.
+
+`prepare` does everything that can fail before anything flies: loads the config, computes the design
+once, validates the mission against it (unknown modes, bad parameters), scatters the take-off
+positions (seeded), picks free loopback ports, and writes the run directory (design.json, one
+settings file per agent with only its row, the emulator config). `Launch.run` then starts the
+processes (each its own process group, logs in <run>/logs/), waits for readiness with progress,
+supervises (a crashed process is reported and the swarm is put on hold), and on Ctrl-C/SIGTERM or
+at the end of the duration lands the swarm and stops everything, in waves, with no orphans.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
+from swarmctl.errors import SwarmctlError
+from swarmctl.modes import ModeBook, ModeError
+from swarmctl.runrecord import RunLayout, new_run_dir
+from swarmctl.supervise import Exit, Supervisor
+
+PY = sys.executable
+
+
+class LaunchError(SwarmctlError):
+    """The swarm could not be prepared or started (names the file, process or agent)."""
+
+
+# ------------------------------------------------------------------------------------ prepare
+def scatter_homes(n: int, radius: float, min_separation: float, seed: int) -> np.ndarray:
+    """n take-off points (east, north) uniform in a disc, pairwise >= min_separation (seeded)."""
+    rng = np.random.default_rng(seed)
+    pts: list[np.ndarray] = []
+    tries = 0
+    while len(pts) < n:
+        tries += 1
+        if tries > 20000 * n:
+            raise LaunchError(
+                f"cannot place {n} take-off points {min_separation:g} m apart in a disc of "
+                f"{radius:g} m; raise vehicles.scatter.radius or lower min_separation")
+        r, a = radius * math.sqrt(rng.random()), 2 * math.pi * rng.random()
+        p = np.array([r * math.cos(a), r * math.sin(a)])
+        if all(np.linalg.norm(p - q) >= min_separation for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def free_udp_ports(count: int) -> list[int]:
+    """`count` distinct UDP ports free on 127.0.0.1 right now (held open until all are chosen)."""
+    socks, ports = [], []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+            ports.append(s.getsockname()[1])
+    finally:
+        for s in socks:
+            s.close()
+    return ports
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def compute_design(formation_path: Path) -> dict[str, Any]:
+    """The design document of a formation file (docs/design-json.md), computed once per run."""
+    from swarmctl.config.formation import load_formation
+    from swarmctl.formation.design import design_formation
+
+    return json.loads(json.dumps(design_formation(load_formation(formation_path)).to_json()))
+
+
+def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
+    """Refuse a mission whose modes or parameters the GCS could not fly, before any take-off."""
+    for i, phase in enumerate(mission.phases):
+        if phase.action != "mode":
+            continue
+        try:
+            book.resolve(phase.mode, phase.param_dict, phase.kappa)
+        except ModeError as exc:
+            raise LaunchError(f"{source}: phases[{i}] ({phase.name}): {exc}") from None
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    config: SwarmConfig
+    mission: Mission
+    design: dict[str, Any]
+    run_dir: Path
+    hub: str  # the GCS's Zenoh listen endpoint
+    homes: np.ndarray  # (n, 2) east, north
+    ports: tuple[int, ...]  # vehicle i sends MAVLink to ports[i-1]
+    duration: float | None
+
+    @property
+    def n(self) -> int:
+        return int(self.design["n"])
+
+    @property
+    def layout(self) -> RunLayout:
+        return RunLayout(self.run_dir)
+
+
+def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
+            mode: str | None = None, duration: float | None = None,
+            run_dir: str | Path | None = None, design: dict[str, Any] | None = None,
+            runs_base: str | Path = "runs") -> RunPlan:
+    config = load_swarm(config_path)
+    mpath = Path(mission_path) if mission_path else config.mission
+    if mode is not None or mpath is None:
+        mission = default_mission(mode, duration)
+        msource = f"--mode {mode}" if mode else "the default mission"
+    else:
+        mission = load_mission(mpath)
+        msource = str(mpath)
+    if design is None:
+        design = compute_design(config.formation)
+    book = ModeBook(design, config.kappa)
+    check_mission(mission, book, msource)
+    n = int(design["n"])
+    sc = config.vehicles.scatter
+    homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed)
+    root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
+    root.mkdir(parents=True, exist_ok=True)
+    hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
+    plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration)
+    write_run_dir(plan, config_path, mpath if mode is None else None)
+    return plan
+
+
+def agent_settings(plan: RunPlan, i: int):
+    """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
+    from swarmctl.agent import AgentSettings, Geofence, Origin
+    from swarmctl.bus.session import BusConfig
+    from swarmctl.control import AgentRow
+    from swarmctl.link.config import VehicleConfig
+
+    cfg, v, c = plan.config, plan.config.vehicles, plan.config.control
+    m = int(plan.design["dimension"])
+    row = AgentRow.from_dict(plan.design["agents"][i - 1], m, where=f"design agent {i}")
+    h = c.h if c.h is not None else float(plan.design["gain"]["h"])
+    connect = (plan.hub, *cfg.bus.connect) if cfg.bus.mode == "peer" else cfg.bus.connect or (
+        plan.hub,)
+    return AgentSettings(
+        swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
+        vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
+                              sysid=i),
+        bus=BusConfig(mode=cfg.bus.mode, connect=tuple(connect)),
+        stale_after=c.stale_after, max_speed=v.speed_limit,
+        altitude=v.altitude + v.altitude_step * (i - 1),
+        geofence=Geofence(radius=v.geofence_radius),
+        origin=Origin(v.origin.lat, v.origin.lon, v.origin.alt),
+        shared_origin=v.shared_origin, run_dir=str(plan.layout.agents),
+        status_period=1.0 / c.status_hz,
+    )
+
+
+def sim_config(plan: RunPlan) -> dict[str, Any]:
+    """The emulator config (docs/emulator.md): scattered homes, one client port per vehicle."""
+    v = plan.config.vehicles
+    return {
+        "flavour": v.flavour,
+        "origin": {"lat": v.origin.lat, "lon": v.origin.lon, "alt": v.origin.alt},
+        "gcs_port": 0, "local_base": 0, "gcs_local_base": 0,
+        "vehicles": [
+            {"sysid": i + 1,
+             "home": {"east": float(plan.homes[i, 0]), "north": float(plan.homes[i, 1]), "up": 0.0},
+             "ports": {"client": plan.ports[i]}}
+            for i in range(plan.n)
+        ],
+    }
+
+
+def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | None) -> None:
+    lay = plan.layout
+    lay.agents.mkdir(parents=True, exist_ok=True)
+    lay.logs.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(config_path, plan.run_dir / "swarm.yaml")
+    if mission_path is not None:
+        shutil.copyfile(mission_path, plan.run_dir / "mission.yaml")
+    lay.design.write_text(json.dumps(plan.design, indent=1) + "\n")
+    lay.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
+    for i in range(1, plan.n + 1):
+        agent_settings(plan, i).write(lay.agent_settings(i))
+    write_run_json(plan, {"state": "prepared"})
+
+
+def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
+    lay = plan.layout
+    old = json.loads(lay.run_json.read_text()) if lay.run_json.is_file() else {}
+    old.update({
+        "swarm": plan.config.name, "config": str(Path(plan.config.source).resolve()),
+        "formation": str(plan.config.formation), "mission": plan.mission.name,
+        "n": plan.n, "hub": plan.hub, "ports": list(plan.ports),
+        "homes": plan.homes.tolist(), "scale": plan.config.scale, "kappa": plan.config.kappa,
+        "control_period": 1.0 / plan.config.control.rate_hz,
+        "stale_after": plan.config.control.stale_after, "duration": plan.duration,
+        **extra,
+    })
+    lay.run_json.write_text(json.dumps(old, indent=1) + "\n")
+
+
+# ------------------------------------------------------------------------------------ run
+@dataclass
+class Launch:
+    """One supervised run of a prepared plan."""
+
+    plan: RunPlan
+    quiet: bool = False
+    ready_timeout: float = 90.0
+    land_timeout: float = 45.0
+    sup: Supervisor = field(init=False)
+    exits: list[Exit] = field(default_factory=list)
+    crashes: list[str] = field(default_factory=list)
+    stop_reason: str = ""
+
+    def __post_init__(self) -> None:
+        self.sup = Supervisor(self.plan.layout.logs)
+        self._signalled: str | None = None
+
+    def say(self, text: str) -> None:
+        if not self.quiet:
+            print(text, flush=True)
+
+    def _on_signal(self, signum, _frame) -> None:
+        self._signalled = signal.Signals(signum).name
+
+    # -- process commands
+    def sim_args(self) -> list[str]:
+        lay = self.plan.layout
+        return [PY, "-m", "sim", "--vehicles", str(self.plan.n), "--config", str(lay.sim_config),
+                "--run-dir", str(self.plan.run_dir)]
+
+    def gcs_args(self) -> list[str]:
+        lay = self.plan.layout
+        args = [PY, "-m", "swarmctl", "gcs", str(self.plan.run_dir / "swarm.yaml"),
+                "--design", str(lay.design), "--run-dir", str(self.plan.run_dir),
+                "--listen", self.plan.hub]
+        if (self.plan.run_dir / "mission.yaml").is_file():
+            args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
+        else:
+            m = self.plan.mission.phases[1]
+            if m.mode:
+                args += ["--mode", m.mode]
+            if self.plan.duration:
+                args += ["--duration", str(self.plan.duration)]
+        return args
+
+    def agent_args(self, i: int) -> list[str]:
+        return [PY, "-m", "swarmctl", "agent", str(self.plan.layout.agent_settings(i))]
+
+    # -- waiting
+    def _wait_file(self, path: Path, what: str, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while not path.is_file():
+            self._check_exits(fatal=True)
+            if self._signalled:
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                raise LaunchError(f"{what} not ready after {timeout:g} s; see "
+                                  f"{self.plan.layout.logs}")
+            time.sleep(0.05)
+
+    def _check_exits(self, fatal: bool = False) -> list[Exit]:
+        new = self.sup.poll()
+        for e in new:
+            self.exits.append(e)
+            if not e.expected and not (e.name == "gcs" and e.code == 0):
+                msg = e.describe()
+                log = self.sup.children[e.name].log_path
+                tail = _tail(log)
+                self.crashes.append(msg)
+                self.say(f"launcher: {msg}; log {log}{': ' + tail if tail else ''}")
+                if fatal:
+                    raise LaunchError(f"{msg} during start-up; see {log}")
+        return new
+
+    def run(self) -> int:
+        """Start, supervise, land, stop. Returns 0 when the mission completed cleanly."""
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.time()
+        outcome = "error"
+        from swarmctl.gcs_client import GcsClient
+
+        client: GcsClient | None = None
+        try:
+            self.say(f"run dir {self.plan.run_dir}")
+            self.say(f"starting emulator ({self.plan.n} vehicles)")
+            self.sup.start("sim", self.sim_args())
+            self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
+            self.say(f"starting ground station (bus hub {self.plan.hub})")
+            self.sup.start("gcs", self.gcs_args())
+            self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
+            client = GcsClient.open(self.plan.config.name, (self.plan.hub,))
+            self.say(f"starting {self.plan.n} agents")
+            for i in range(1, self.plan.n + 1):
+                self.sup.start(f"agent-{i}", self.agent_args(i))
+            t_started = time.time()
+            write_run_json(self.plan, {"state": "running", "started": t0,
+                                       "pids": self.sup.pids()})
+            outcome = self._supervise(client, t_started)
+        except KeyboardInterrupt:
+            self.stop_reason = self._signalled or "interrupted"
+            outcome = "interrupted"
+        finally:
+            if client is not None and outcome != "completed":
+                self._land(client)
+            if client is not None:
+                client.close()
+            self.say("stopping processes")
+            agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
+            self.exits += self.sup.stop_all(timeout=5.0, order=[agents, ["gcs"]])
+            for s, h in old.items():
+                signal.signal(s, h)
+            write_run_json(self.plan, {
+                "state": "stopped", "outcome": outcome, "reason": self.stop_reason,
+                "started": t0, "ended": time.time(), "crashes": self.crashes,
+                "exits": [e.__dict__ for e in self.exits],
+                "pids": self.sup.pids(),
+            })
+        self.say(f"run {outcome}: {self.stop_reason}")
+        return 0 if outcome == "completed" and not self.crashes else 1
+
+    def _supervise(self, client, t_started: float) -> str:
+        last_print = 0.0
+        ready = False
+        held = False
+        while True:
+            if self._signalled:
+                self.stop_reason = f"{self._signalled} received: landing"
+                self.say(f"launcher: {self.stop_reason}")
+                return "interrupted"
+            # With a mission, --duration is a hard cap; with --mode the GCS lands after it.
+            slack = 90.0 if self.plan.mission.name == "default" else 0.0
+            if self.plan.duration and time.time() - t_started > self.plan.duration + slack:
+                self.stop_reason = f"duration {self.plan.duration:g} s reached: landing"
+                self.say(f"launcher: {self.stop_reason}")
+                return "duration"
+            for e in self._check_exits():
+                if e.name == "gcs":
+                    if e.code == 0:
+                        self.stop_reason = "mission complete"
+                        return "completed"
+                    self.stop_reason = f"ground station crashed ({e.describe()})"
+                    return "gcs-crash"
+                if e.name == "sim":
+                    self.stop_reason = f"emulator crashed ({e.describe()})"
+                    return "sim-crash"
+                if e.name.startswith("agent-") and not held:
+                    held = True
+                    reply = client.request_hold()
+                    self.say(f"launcher: {e.name} crashed: swarm on hold ({reply})")
+            if time.monotonic() - last_print > (0.5 if not ready else 2.0):
+                last_print = time.monotonic()
+                s = client.ping()
+                if s is not None:
+                    if not ready and s.get("airborne", 0) >= self.plan.n:
+                        ready = True
+                    err = s.get("shape_error")
+                    self.say(
+                        f"  t={time.time() - t_started:5.1f}s  phase {s.get('phase')}  "
+                        f"mode {s.get('mode')}/{s.get('command')}  alive {s.get('alive')}/"
+                        f"{s.get('expected')}  airborne {s.get('airborne')}  "
+                        f"shape error {'-' if err is None else f'{err:.4f}'}")
+            time.sleep(0.05)
+
+    def _land(self, client) -> None:
+        """Land the swarm through the GCS (or directly if the GCS is gone) and wait, bounded."""
+        agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
+        if not any(n in self.sup.running() for n in agents):
+            return
+        self.say("landing the swarm")
+        ok = client.request_land()
+        if not ok:
+            client.broadcast_land()
+        left = self.sup.wait(agents, self.land_timeout)
+        if left:
+            self.say(f"launcher: {len(left)} agent(s) still flying after {self.land_timeout:g} s "
+                     f"({', '.join(left)}); stopping them")
+
+
+def _tail(path: Path, lines: int = 3) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return " | ".join(text[-lines:])
+
+
+def launch(config_path: str | Path, **kwargs: Any) -> tuple[RunPlan, int]:
+    quiet = kwargs.pop("quiet", False)
+    plan = prepare(config_path, **kwargs)
+    return plan, Launch(plan, quiet=quiet).run()
