@@ -210,6 +210,7 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
         "homes": plan.homes.tolist(), "scale": plan.config.scale, "kappa": plan.config.kappa,
         "control_period": 1.0 / plan.config.control.rate_hz,
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
+        "speed_limit": plan.config.vehicles.speed_limit,
         **extra,
     })
     lay.run_json.write_text(json.dumps(old, indent=1) + "\n")

@@ -1,0 +1,190 @@
+"""Plots and the printed summary of one run directory (`swarmctl plot RUN_DIR`, end of a run/demo).
+
+Ground truth comes from the emulator's truth.csv (ENU, every vehicle at the truth rate); the mode
+timeline and phase reasons from the GCS's events; clips and stale links from the agents' last
+statuses. Figures reuse swarmctl/plotting.py (the paper's style):
+  plots/trajectories.png   paper-style trajectories of the flying part (crosses = start of the
+                           formation phase, dots = snapshots at phase changes and the end)
+  plots/shape_error.png    shape error e(p) (distance to the affine set S, relative) vs time
+  plots/speed.png          every agent's horizontal speed vs time with the speed limit
+  plots/size.png           formation size (RMS distance to the centroid) vs time
+Every series plot carries the mode timeline as shaded bands.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarmctl.runrecord import RunDirError, RunLayout, read_csv, read_events, tracks_from_columns
+
+
+@dataclass(frozen=True)
+class RunData:
+    root: Path
+    design: dict[str, Any]
+    run: dict[str, Any]
+    times: np.ndarray  # UNIX seconds (T,)
+    positions: np.ndarray  # (T, n, 3) ENU
+    velocities: np.ndarray
+    events: list[dict[str, Any]]
+
+    @property
+    def t0(self) -> float:
+        return float(self.times[0])
+
+
+def load_run(root: Path) -> RunData:
+    lay = RunLayout(Path(root))
+    if not lay.design.is_file():
+        raise RunDirError(f"{lay.design}: not found; is {root} a run directory of `swarmctl run`?")
+    design = json.loads(lay.design.read_text())
+    run = json.loads(lay.run_json.read_text()) if lay.run_json.is_file() else {}
+    cols = read_csv(lay.truth)
+    tr = tracks_from_columns(cols, "time_unix", "sysid", ("east", "north", "up"),
+                             ("v_east", "v_north", "v_up"))
+    events = read_events(root) if lay.events.is_file() else []
+    return RunData(Path(root), design, run, tr.times, tr.positions, tr.velocities, events)
+
+
+def phase_bands(data: RunData) -> list[tuple[float, float, str]]:
+    """(t0, t1, label) per mission phase, seconds from the start of truth.csv."""
+    phases = [e for e in data.events if e["kind"] == "phase"]
+    out = []
+    end = float(data.times[-1])
+    for k, e in enumerate(phases):
+        t1 = phases[k + 1]["t"] if k + 1 < len(phases) else end
+        label = e.get("phase") or "end"
+        if t1 > e["t"]:
+            out.append((e["t"] - data.t0, t1 - data.t0, label))
+    return out
+
+
+def shape_series(data: RunData) -> np.ndarray:
+    from swarmctl.formation.shape import shape_error
+
+    m = int(data.design["dimension"])
+    ref = np.asarray(data.design["reference"], dtype=float)
+    return np.array([shape_error(ref, P[:, :m]) for P in data.positions])
+
+
+def size_series(data: RunData) -> np.ndarray:
+    m = int(data.design["dimension"])
+    P = data.positions[:, :, :m]
+    return np.sqrt(((P - P.mean(axis=1, keepdims=True)) ** 2).sum(axis=2).mean(axis=1))
+
+
+def flying_window(data: RunData) -> tuple[int, int]:
+    """Sample indices from the first formation phase (after take-off) to the start of landing."""
+    t = data.times
+    start, end = 0, len(t) - 1
+    for e in data.events:
+        if e["kind"] == "phase" and e.get("previous") == "takeoff":
+            start = int(np.searchsorted(t, e["t"]))
+        if e["kind"] == "mode" and e.get("command") == "land":
+            end = min(end, int(np.searchsorted(t, e["t"])))
+    if end <= start:
+        start, end = 0, len(t) - 1
+    return start, end
+
+
+def write_plots(data: RunData) -> list[Path]:
+    from swarmctl.plotting import plot_series, plot_trajectories
+
+    out_dir = RunLayout(data.root).plots
+    out_dir.mkdir(parents=True, exist_ok=True)
+    m = int(data.design["dimension"])
+    edges = [(int(i) - 1, int(j) - 1) for i, j in data.design["edges"]]
+    rel = data.times - data.t0
+    bands = phase_bands(data)
+    a, b = flying_window(data)
+    traj = data.positions[a : b + 1, :, :m]
+    snaps = [t0 for t0, _, _ in bands if rel[a] < t0 < rel[b]]
+    paths = [plot_trajectories(out_dir / "trajectories.png", edges, traj, rel[a : b + 1],
+                               snapshots=snaps,
+                               title=f"{data.design.get('formation', '')}: crosses t = "
+                                     f"{rel[a]:.0f} s, dots at phase changes and t = "
+                                     f"{rel[b]:.0f} s")]
+    err = shape_series(data)
+    paths.append(plot_series(out_dir / "shape_error.png", rel, {"shape error": err},
+                             "distance to S (relative)", log=True, bands=bands,
+                             title="shape error vs time"))
+    speed = np.linalg.norm(data.velocities[:, :, :m], axis=2)
+    limit = data.run.get("speed_limit")
+    series = {"agents": speed}
+    if limit:
+        series["limit"] = np.full(len(rel), float(limit))
+    paths.append(plot_series(out_dir / "speed.png", rel, series, "speed [m/s]", bands=bands,
+                             title="agent speeds vs time"))
+    paths.append(plot_series(out_dir / "size.png", rel, {"size": size_series(data)},
+                             "RMS radius [m]", bands=bands, title="formation size vs time"))
+    return paths
+
+
+def summarise(data: RunData) -> dict[str, Any]:
+    """Phases with times and reasons, final shape error, max speeds, clips, stale events."""
+    rel0 = data.t0
+    phases = [{"phase": e.get("phase"), "t": round(e["t"] - rel0, 2), "reason": e.get("reason"),
+               "abort": e.get("abort", False)} for e in data.events if e["kind"] == "phase"]
+    err = shape_series(data)
+    a, b = flying_window(data)
+    m = int(data.design["dimension"])
+    speed = np.linalg.norm(data.velocities[:, :, :m], axis=2)
+    lay = RunLayout(data.root)
+    clips: dict[int, tuple[int, int]] = {}
+    if lay.status.is_file():
+        st = read_csv(lay.status)
+        for i, sc, fc in zip(st["id"], st["speed_clips"], st["fence_clips"], strict=True):
+            clips[int(i)] = (int(sc), int(fc))
+    kinds = ("stale", "lost", "refused")
+    return {
+        "run_dir": str(data.root),
+        "duration_s": round(float(data.times[-1] - data.times[0]), 1),
+        "phases": phases,
+        "final_shape_error": float(err[b]) if len(err) else None,
+        "min_shape_error_flying": float(err[a : b + 1].min()) if b >= a else None,
+        "max_speed": {str(i + 1): round(float(speed[a : b + 1, i].max()), 2)
+                      for i in range(speed.shape[1])},
+        "clips": {str(i): {"speed": c[0], "fence": c[1]} for i, c in sorted(clips.items())},
+        **{k: [e for e in data.events if e["kind"] == k] for k in kinds},
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [f"run {s['run_dir']} ({s['duration_s']} s of truth)", "phases:"]
+    for p in s["phases"]:
+        lines.append(f"  {p['t']:7.2f} s  {str(p['phase']):<14} {p['reason']}"
+                     + ("  [ABORT]" if p["abort"] else ""))
+    fe = s["final_shape_error"]
+    lines.append(f"final shape error (before landing): {'-' if fe is None else f'{fe:.4f}'}"
+                 f"   best while flying: {s['min_shape_error_flying']:.4f}")
+    ms = s["max_speed"]
+    lines.append("max speed [m/s]: " + ", ".join(f"{i}: {v}" for i, v in ms.items()))
+    total_sc = sum(c["speed"] for c in s["clips"].values())
+    total_fc = sum(c["fence"] for c in s["clips"].values())
+    lines.append(f"clips: speed {total_sc}, fence {total_fc} ticks"
+                 + (" (per-agent clipping distorts the shape)" if total_sc + total_fc else ""))
+    lines.append(f"stale events: {len(s['stale'])}, lost agents: "
+                 f"{sorted({e['agent'] for e in s['lost']}) or 'none'}, refused requests: "
+                 f"{len(s['refused'])}")
+    return "\n".join(lines)
+
+
+def report(root: Path) -> str:
+    """Write plots/, summary.json and summary.txt; return the summary text."""
+    try:
+        data = load_run(Path(root))
+    except RunDirError as exc:
+        return f"no plots: {exc}"
+    if len(data.times) < 2:
+        return f"no plots: {root} has fewer than two truth samples"
+    paths = write_plots(data)
+    s = summarise(data)
+    text = format_summary(s) + "\nplots: " + ", ".join(str(p) for p in paths)
+    (Path(root) / "summary.json").write_text(json.dumps(s, indent=1, default=str) + "\n")
+    (Path(root) / "summary.txt").write_text(text + "\n")
+    return text
