@@ -41,7 +41,7 @@ class Field:
 
 
 def activation_time(now: float, period: float, margin: float) -> float:
-    """The first aligned control tick k * period that is at least `margin` seconds after `now`.
+    """Just before the first aligned control tick k * period at least `margin` s after `now`.
 
     Agents tick at k * period on the shared clock and switch on the first tick >= activate_at, so
     an aligned activate_at names one tick unambiguously; the margin (several periods + bus
@@ -50,7 +50,8 @@ def activation_time(now: float, period: float, margin: float) -> float:
     if not period > 0 or margin < 0:
         raise ValueError("period must be > 0 and margin >= 0")
     k = math.ceil((now + margin) / period - 1e-9)
-    return k * period
+    # A hair before tick k, so float rounding can never push "first tick >= activate_at" to k+1.
+    return k * period - 1e-3 * period
 
 
 class ModeBook:

@@ -197,11 +197,6 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
     on_lost = f.text("on_agent_lost", "land", LOST_ACTIONS)
     on_timeout = f.text("on_timeout", "continue", TIMEOUT_ACTIONS)
     f.done()
-    names = [p.name for p in phases]
-    for i, n in enumerate(names):
-        if n in names[:i]:
-            raise ConfigError(source, f"phases[{i}].name", f"duplicate phase name {n!r}",
-                              "give every phase its own name")
     if phases[0].action != "takeoff":
         raise ConfigError(source, "phases[0]", f"the first phase is {phases[0].action!r}",
                           "a mission starts with `action: takeoff`")
@@ -217,6 +212,11 @@ def parse_mission(data: Any, source: str = "<mission>") -> Mission:
         if p.action == "land":
             raise ConfigError(source, f"phases[{i}]", "land before the end of the mission",
                               "'land' must be the last phase")
+    names = [p.name for p in phases]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise ConfigError(source, f"phases[{i}].name", f"duplicate phase name {n!r}",
+                              "give every phase its own name")
     return Mission(name, phases, on_lost, on_timeout, source)
 
 
