@@ -10,15 +10,44 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from swarmctl.bus.codec import (
+    AgentState,
+    AgentStatus,
+    Command,
+    DecodeError,
+    ModeCommand,
+    Phase,
+    StateFlags,
+    decode_command,
+    decode_mode,
+    encode_state,
+    encode_status,
+)
 from swarmctl.bus.errors import BusError
-from swarmctl.bus.keys import check_swarm_name
-from swarmctl.bus.session import BusConfig
-from swarmctl.control import AgentRow, ControlError, Limits
+from swarmctl.bus.keys import SwarmKeys, check_swarm_name
+from swarmctl.bus.neighbours import NeighbourStates
+from swarmctl.bus.presence import AgentPresence, declare_alive
+from swarmctl.bus.session import BusConfig, wait_connected
+from swarmctl.control import (
+    AgentRow,
+    ControlError,
+    Limits,
+    ModeSchedule,
+    coefficients,
+    command,
+    stale_neighbours,
+    tick_index,
+)
 from swarmctl.errors import SwarmctlError
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
@@ -259,3 +288,527 @@ def load_settings(path: str | os.PathLike, **overrides: Any) -> AgentSettings:
     settings = settings_from_dict(raw, where=str(path))
     overrides = {k: v for k, v in overrides.items() if v is not None}
     return replace(settings, **overrides) if overrides else settings
+
+
+# ====================================================================== run time
+
+CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
+             "speed_clip", "fence_clip", "latency", "lateness")
+CLIPPING_NOTE = "per-agent clipping distorts the shape"
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (from /proc; None elsewhere): start-up cost."""
+    try:
+        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class _Stop(Exception):
+    """Raised inside bounded waits when SIGTERM/SIGINT asked the agent to stop."""
+
+
+class EventLog:
+    """agent-<id>.log: one line per event, flushed at once (a crash keeps what happened)."""
+
+    def __init__(self, path: Path, agent_id: int) -> None:
+        self._file = path.open("a", buffering=1)
+        self._id = agent_id
+
+    def __call__(self, text: str) -> None:
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
+        self._file.write(f"{stamp}.{int(time.time() % 1 * 1000):03d}Z agent {self._id}: {text}\n")
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
+
+
+def run_agent(settings: AgentSettings) -> int:
+    """Run one agent until it has landed or is told to stop; returns the exit code."""
+    return AgentRuntime(settings).run()
+
+
+class AgentRuntime:
+    """The agent's phases and control loop; see the module docstring and docs/agent.md."""
+
+    def __init__(self, settings: AgentSettings) -> None:
+        self.s = settings
+        self.keys = SwarmKeys(settings.swarm)
+        self.run_dir = Path(settings.run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.log = EventLog(self.run_dir / f"agent-{settings.id}.log", settings.id)
+        self.stop = threading.Event()
+        self.phase = Phase.CONNECTING
+        self.mode_inbox: deque = deque()
+        self.cmd_inbox: deque = deque()
+        self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
+        m = settings.dimension
+        zero = _initial_mode(m, Command.FLY if settings.initial_command == "fly" else Command.HOLD)
+        self.schedule = ModeSchedule(zero)
+        self.coeffs = self._coefficients(zero)
+        self.hold_override = False
+        self.land_requested = False
+        self.exit_requested = False
+        self.seq = 0
+        self.status_seq = 0
+        self.ticks = 0
+        self.speed_clips = 0
+        self.fence_clips = 0
+        self.stale_ticks = 0
+        self.overruns = 0
+        self.latency_last = 0.0
+        self.latency_window = 0.0
+        self.latencies: list[float] = []
+        self.lateness: list[float] = []
+        self.stale_now: tuple[int, ...] = ()
+        self.flags = 0
+        self.vehicle = None
+        self.session = None
+        self.neighbours = None
+        self._closers: list = []
+        self._next_status = 0.0
+        self.startup: dict[str, float | None] = {}
+
+    # ---------------------------------------------------------------- helpers
+    def _coefficients(self, mode) -> tuple[float, ...]:
+        return coefficients(self.s.row, self.s.h, mode.T, mode.t)
+
+    def _check_stop(self) -> None:
+        if self.stop.is_set():
+            raise _Stop()
+
+    def _install_signals(self) -> None:
+        def handler(signum, frame) -> None:
+            self.stop.set()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    # ---------------------------------------------------------------- bus
+    def _open_bus(self) -> None:
+        import zenoh
+
+        t0 = time.perf_counter()
+        try:
+            self.session = zenoh.open(self.s.bus.zenoh_config())
+        except zenoh.ZError as exc:
+            raise BusError(f"agent {self.s.id}: cannot open the Zenoh session "
+                           f"({self.s.bus.to_dict()}): {exc}; check the bus endpoints") from exc
+        self._closers.append(self.session.close)
+        if self.s.bus.connect:
+            wait_connected(self.session, self.s.bus.connect_timeout, f"agent {self.s.id}")
+        self.startup["session_open"] = time.perf_counter() - t0
+        keys = self.keys
+        self.state_pub = self.session.declare_publisher(keys.state(self.s.id), express=True)
+        self.status_pub = self.session.declare_publisher(keys.status(self.s.id))
+        self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(self.session, keys)
+        self._closers.insert(0, self.neighbours.close)
+
+        def on_mode(sample) -> None:
+            try:
+                self.mode_inbox.append(decode_mode(sample.payload))
+            except DecodeError as exc:
+                self.bus_drops += 1
+                self.log(f"dropped a malformed mode payload: {exc}")
+
+        def on_cmd(sample) -> None:
+            try:
+                self.cmd_inbox.append(decode_command(sample.payload))
+            except DecodeError as exc:
+                self.bus_drops += 1
+                self.log(f"dropped a malformed command payload: {exc}")
+
+        for key, cb in ((keys.mode, on_mode), (keys.cmd_all, on_cmd),
+                        (keys.agent_cmd(self.s.id), on_cmd)):
+            sub = self.session.declare_subscriber(key, cb)
+            self._closers.insert(0, sub.undeclare)
+        token = declare_alive(self.session, keys.alive_agent(self.s.id))
+        self._closers.insert(0, token.undeclare)
+        self.log(f"bus {self.s.bus.mode} open in {self.startup['session_open'] * 1e3:.1f} ms, "
+                 f"neighbours {list(self.s.row.neighbours)}")
+
+    def _query_current_mode(self) -> None:
+        try:
+            replies = self.session.get(self.keys.mode, timeout=self.s.mode_query_timeout)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    mode = decode_mode(reply.ok.payload)
+                except DecodeError as exc:
+                    self.bus_drops += 1
+                    self.log(f"dropped a malformed current-mode reply: {exc}")
+                    continue
+                self.mode_inbox.append(mode)
+                self.log(f"current mode from the GCS: {mode.name!r} seq {mode.seq}")
+        except Exception as exc:  # no GCS yet is normal (the swarm may start before it)
+            self.log(f"no current mode available ({exc!r}); starting with "
+                     f"{self.s.initial_command!r}")
+
+    def _wait_neighbours(self) -> None:
+        self.phase = Phase.WAITING_NEIGHBOURS
+        presence = AgentPresence(self.session, self.keys)
+        try:
+
+            deadline = time.monotonic() + self.s.neighbour_wait
+            missing = frozenset(self.s.row.neighbours)
+            while missing and time.monotonic() < deadline:
+                self._check_stop()
+                missing = presence.wait_for(self.s.row.neighbours, 0.25)
+                self._maybe_status()
+            if missing:
+                raise AgentError(
+                    f"agent {self.s.id}: neighbour(s) {sorted(missing)} not present on swarm "
+                    f"{self.s.swarm!r} after {self.s.neighbour_wait:g} s; start those agents on "
+                    "the same bus (or raise neighbour_wait)")
+            self.log("all neighbours present")
+        finally:
+            presence.close()
+
+    # ---------------------------------------------------------------- vehicle
+    def _connect_vehicle(self) -> None:
+        from swarmctl.link.vehicle import Origin as LinkOrigin
+        from swarmctl.link.vehicle import Vehicle
+
+        o = self.s.origin
+        self.vehicle = Vehicle(self.s.vehicle, LinkOrigin(o.lat, o.lon, o.alt),
+                               self.s.shared_origin)
+        self._closers.append(self.vehicle.close)
+        self.vehicle.wait_heartbeat()
+        rates = self.vehicle.request_telemetry(1.0 / self.s.control_period)
+        self.vehicle.wait_until(lambda: self.vehicle.position is not None,
+                                self.s.vehicle.heartbeat_timeout, "a first position")
+        self.log(f"vehicle {self.s.vehicle.url} ({self.s.vehicle.flavour}) up, home "
+                 f"{_fmt(self.vehicle.home)}, telemetry rate requests {rates}")
+
+    def _publish_state(self, t: float) -> None:
+        p = self.vehicle.position
+        if p is None:
+            return
+        self.seq += 1
+        self.state_pub.put(encode_state(
+            AgentState(self.s.id, self.seq, t, p, self.vehicle.velocity, self.flags)))
+
+    def _during_wait(self) -> None:
+        self._check_stop()
+        self._publish_state(time.time())
+        self._drain_inboxes()
+        self._maybe_status()
+
+    def _takeoff(self) -> None:
+        self.phase = Phase.TAKEOFF
+        self.flags = int(StateFlags.AIRBORNE)
+        v = self.vehicle
+        target = self.s.altitude
+        home_z = v.home[2] if v.home else 0.0
+        if self.s.vehicle.flavour == "px4":
+            stream = lambda: (v.send_velocity(0.0, 0.0, 0.0), self._during_wait())
+            for _ in range(10):  # PX4 accepts OFFBOARD only while setpoints stream
+                v.send_velocity(0.0, 0.0, 0.0)
+                time.sleep(0.02)
+            v.set_offboard(during=stream)
+            v.arm(during=stream)
+
+            def climb() -> None:
+                vz = max(-1.0, min(self.s.max_speed, 1.5 * (target - v.position[2])))
+                v.send_velocity(0.0, 0.0, vz)
+                self._during_wait()
+
+            v.wait_until(lambda: v.position[2] >= target - 0.5, self.s.takeoff_timeout,
+                         f"the climb to {target:g} m", during=climb, step=0.05)
+        else:
+            v.set_offboard(during=self._during_wait)
+            v.arm(during=self._during_wait)
+            v.takeoff(target - home_z, during=self._during_wait)
+            v.wait_until(lambda: v.position[2] >= target - 0.5, self.s.takeoff_timeout,
+                         f"the take-off to {target:g} m", during=self._during_wait)
+        self.log(f"airborne at {_fmt(v.position)}")
+
+    def _land(self) -> None:
+        self.phase = Phase.LANDING
+        self.flags = int(StateFlags.AIRBORNE | StateFlags.LANDING)
+        self.log(f"landing at {_fmt(self.vehicle.position)}")
+        self._status(force=True)
+        self.vehicle.land(during=self._during_wait)
+        self.vehicle.wait_until(self.vehicle.on_ground, self.s.land_timeout, "touch-down",
+                                during=self._during_wait)
+        self.phase = Phase.LANDED
+        self.flags = 0
+        self.log("landed")
+        self._status(force=True)
+
+    # ---------------------------------------------------------------- inputs
+    def _drain_inboxes(self) -> None:
+        while self.mode_inbox:
+            mode = self.mode_inbox.popleft()
+            if mode.dimension != self.s.dimension:
+                self.bus_drops += 1
+                self.log(f"ignored mode {mode.name!r} seq {mode.seq}: it is {mode.dimension}D, "
+                         f"this formation is {self.s.dimension}D")
+            elif self.schedule.offer(mode):
+                self.log(f"mode {mode.name!r} seq {mode.seq} ({mode.command.name}) scheduled for "
+                         f"t={mode.activate_at:.3f}")
+        while self.cmd_inbox:
+            cmd = self.cmd_inbox.popleft()
+            if cmd.target not in (0, self.s.id):
+                continue
+            self.log(f"command {cmd.command.name} seq {cmd.seq}")
+            if cmd.command == Command.LAND:
+                self.land_requested = True
+            elif cmd.command == Command.EXIT:
+                self.exit_requested = True
+            elif cmd.command == Command.HOLD:
+                self.hold_override = True
+            elif cmd.command == Command.FLY:
+                self.hold_override = False
+
+    # ---------------------------------------------------------------- status
+    def _maybe_status(self) -> None:
+        if time.monotonic() >= self._next_status:
+            self._status()
+
+    def _status(self, force: bool = False) -> None:
+        self._next_status = time.monotonic() + self.s.status_period
+        notes = []
+        if self.speed_clips or self.fence_clips:
+            notes.append(f"{CLIPPING_NOTE} (speed {self.speed_clips}, fence "
+                         f"{self.fence_clips} clipped ticks)")
+        if self.stale_now:
+            notes.append(f"hold: neighbour(s) {list(self.stale_now)} stale > "
+                         f"{self.s.stale_after:g} s")
+        self.status_seq += 1
+        dropped = self.bus_drops + (self.neighbours.drops.total if self.neighbours else 0)
+        status = AgentStatus(
+            self.s.id, self.status_seq, time.time(), self.phase, self.schedule.active.seq,
+            self.ticks, self.speed_clips, self.fence_clips, self.stale_ticks, dropped,
+            self.overruns, self.latency_last, self.latency_window, self.stale_now, "; ".join(notes))
+        self.latency_window = 0.0
+        if self.session is not None:
+            self.status_pub.put(encode_status(status))
+
+    # ---------------------------------------------------------------- control loop
+    def _fly(self) -> None:
+        s = self.s
+        P = s.control_period
+        m = s.dimension
+        limits = s.limits()
+        v = self.vehicle
+        ns = self.neighbours
+        slots = ns.slots
+        n_nb = len(ns.ids)
+        fresh_margin = P / 2
+        csv_path = self.run_dir / f"agent-{s.id}.csv"
+        csv = csv_path.open("w", buffering=1 << 16)
+        self._closers.insert(0, csv.close)
+        csv.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in ns.ids)) + "\n")
+        self.phase = Phase.FLYING
+        self.log(f"flying: period {P:g} s, mode {self.schedule.active.name!r}")
+        k = tick_index(time.time(), P)
+        last_stale: tuple[int, ...] = ()
+        while True:
+            t_k = k * P
+            delay = t_k - time.time()
+            if delay > 0:
+                time.sleep(delay)
+            start = time.time()
+            late = start - t_k
+            if late > P:  # missed whole ticks (machine busy): skip to the next one, count it
+                self.overruns += 1
+                k = tick_index(start, P)
+                continue
+            if self.stop.is_set():
+                return
+            v.poll()
+            self._drain_inboxes()
+            if self.land_requested or self.exit_requested:
+                return
+            own = v.position
+            self._publish_state(t_k)
+            # wait (bounded) until every neighbour's state for this tick is in
+            deadline = t_k + fresh_margin
+            updated = ns.updated
+            while True:
+                updated.clear()
+                fresh = 0
+                for slot in slots:
+                    if slot is not None and slot[0].t >= t_k - fresh_margin:
+                        fresh += 1
+                if fresh == n_nb:
+                    break
+                remaining = deadline - time.time()
+                if remaining <= 0:
+                    break
+                updated.wait(remaining)
+            if self.schedule.at_tick(t_k):
+                mode = self.schedule.active
+                self.coeffs = self._coefficients(mode)
+                self.log(f"tick {k}: switched to mode {mode.name!r} seq {mode.seq} "
+                         f"({mode.command.name}) activate_at={mode.activate_at:.3f}")
+            mode = self.schedule.active
+            if mode.command == Command.LAND:
+                self.land_requested = True
+                return
+            now = time.time()
+            snapshot = list(slots)
+            sample_times = [None if sl is None else sl[0].t for sl in snapshot]
+            stale = stale_neighbours(ns.ids, sample_times, now, s.stale_after)
+            own_stale = own is None or now - v.position_time > s.stale_after
+            hold = bool(stale) or own_stale or self.hold_override or mode.command == Command.HOLD
+            if stale != last_stale:
+                self.log(f"tick {k}: stale neighbours {list(stale)}" if stale else
+                         f"tick {k}: all neighbours fresh again")
+                last_stale = stale
+            self.stale_now = stale
+            if stale:
+                self.stale_ticks += 1
+            if own is None:
+                own = (0.0, 0.0, 0.0)
+            others = [sl[0].position if sl is not None else own for sl in snapshot]
+            out = command(own, others, self.coeffs, m, limits, P, hold=hold)
+            v.send_velocity(*out.v)
+            sent = time.perf_counter()
+            newest_rx = max((sl[1] for sl in snapshot if sl is not None), default=None)
+            latency = sent - newest_rx if newest_rx is not None else float("nan")
+            self.ticks += 1
+            self.speed_clips += out.speed_clipped
+            self.fence_clips += out.fence_clipped
+            flags = StateFlags.AIRBORNE
+            if hold:
+                flags |= StateFlags.HOLD
+                self.phase = Phase.HOLD
+            else:
+                self.phase = Phase.FLYING
+            if stale:
+                flags |= StateFlags.STALE
+            if out.speed_clipped:
+                flags |= StateFlags.SPEED_CLIPPED
+            if out.fence_clipped:
+                flags |= StateFlags.FENCE_CLIPPED
+            self.flags = int(flags)
+            if latency == latency:  # not NaN
+                self.latency_last = latency
+                self.latency_window = max(self.latency_window, latency)
+                self.latencies.append(latency)
+            self.lateness.append(late)
+            ages = ",".join("" if t is None else f"{now - t:.4f}" for t in sample_times)
+            csv.write(f"{t_k:.3f},{k},{own[0]:.4f},{own[1]:.4f},{own[2]:.4f},{out.v[0]:.4f},"
+                      f"{out.v[1]:.4f},{out.v[2]:.4f},{mode.seq},{int(hold)},"
+                      f"{int(out.speed_clipped)},{int(out.fence_clipped)},{latency:.6f},"
+                      f"{late:.6f},{ages}\n")
+            if time.monotonic() >= self._next_status:
+                self._status()
+                csv.flush()  # readers (GCS, tests) see rows within one status period
+            k += 1
+
+    # ---------------------------------------------------------------- lifecycle
+    def run(self) -> int:
+        sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
+        self._install_signals()
+        self.startup["process_age_at_run"] = process_age()
+        t0 = time.perf_counter()
+        code = 0
+        try:
+            self._open_bus()
+            self._status(force=True)
+            self._connect_vehicle()
+            self._query_current_mode()
+            self._drain_inboxes()
+            self.startup["ready"] = time.perf_counter() - t0
+            self._wait_neighbours()
+            self._takeoff()
+            self._fly()
+            if self.land_requested or self.exit_requested:
+                self._land()
+            else:
+                self.log("stop requested (signal): zero-velocity setpoint, leaving the vehicle "
+                         "to its autopilot")
+                self.vehicle.send_velocity(0.0, 0.0, 0.0)
+                self.phase = Phase.STOPPED
+        except _Stop:
+            self.log(f"stop requested (signal) during {self.phase.name}")
+            self.phase = Phase.STOPPED
+        except SwarmctlError as exc:
+            self.phase = Phase.FAILED
+            self.log(f"error: {exc}")
+            self._safe_status()
+            self._close()
+            raise
+        except Exception as exc:
+            self.phase = Phase.FAILED
+            self.log(f"crash: {exc!r}")
+            self._safe_status()
+            self._close()
+            raise
+        self._safe_status()
+        self._close()
+        return code
+
+    def _safe_status(self) -> None:
+        try:
+            self._status(force=True)
+        except Exception:
+            pass
+
+    def summary(self) -> dict[str, Any]:
+        lat = self.latencies
+        late = self.lateness
+        return {
+            "id": self.s.id,
+            "phase": self.phase.name,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "speed_clips": self.speed_clips,
+            "fence_clips": self.fence_clips,
+            "stale_ticks": self.stale_ticks,
+            "dropped": self.bus_drops + (self.neighbours.drops.total if self.neighbours else 0),
+            "drop_reasons": dict(self.neighbours.drops.reasons) if self.neighbours else {},
+            "latency_p50": _percentile(lat, 0.5),
+            "latency_p99": _percentile(lat, 0.99),
+            "latency_max": max(lat) if lat else None,
+            "lateness_p50": _percentile(late, 0.5),
+            "lateness_p99": _percentile(late, 0.99),
+            "setpoints_sent": self.vehicle.setpoints_sent if self.vehicle else 0,
+            "startup": self.startup,
+        }
+
+    def _close(self) -> None:
+        summary = self.summary()
+        try:
+            (self.run_dir / f"agent-{self.s.id}.summary.json").write_text(
+                json.dumps(summary, indent=1) + "\n")
+        except OSError:
+            pass
+        lat = summary["latency_p50"], summary["latency_p99"]
+        self.log(f"exit: phase {summary['phase']}, {summary['ticks']} ticks, latency p50/p99 "
+                 f"{_ms(lat[0])}/{_ms(lat[1])} ms, {summary['overruns']} overruns, "
+                 f"{summary['dropped']} dropped payloads")
+        for close in self._closers:
+            try:
+                close()
+            except Exception:
+                pass
+        self._closers.clear()
+        self.log.close()
+
+
+def _initial_mode(m: int, cmd):
+    return ModeCommand(0, 0.0, 0.0, "form" if cmd == 0 else "hold", cmd,
+                       tuple(tuple(0.0 for _ in range(m)) for _ in range(m)), (0.0,) * m)
+
+
+def _fmt(p) -> str:
+    return "none" if p is None else "(" + ", ".join(f"{x:.2f}" for x in p) + ")"
+
+
+def _ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.2f}"

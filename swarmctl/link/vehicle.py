@@ -267,12 +267,13 @@ class Vehicle:
         self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, during=during)
         self.wait_until(lambda: self.armed, timeout, "the heartbeat to report armed", during=during)
 
-    def takeoff(self, relative_altitude: float) -> None:
+    def takeoff(self, relative_altitude: float, during: Callable[[], None] | None = None) -> None:
         """ArduPilot NAV_TAKEOFF: p7 = altitude relative to home (needs GUIDED and armed)."""
-        self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, relative_altitude)
+        self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, relative_altitude,
+                     during=during)
 
-    def land(self) -> None:
-        self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), 0, 0, 0)
+    def land(self, during: Callable[[], None] | None = None) -> None:
+        self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), 0, 0, 0, during=during)
 
     def on_ground(self) -> bool:
         return self.landed_state == ON_GROUND or (self.heartbeats > 0 and not self.armed)
