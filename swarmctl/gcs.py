@@ -150,7 +150,7 @@ class GroundStation:
             self._publish_mode()
             self.recorder.event("mode", seq=self.mode.seq, name=f.name, command=command,
                                 params=params or {}, activate_at=at, issued=now,
-                                T=[list(r) for r in f.T], t=list(f.t), reason=reason)
+                                field_T=[list(r) for r in f.T], field_t=list(f.t), reason=reason)
             return self.mode
 
     def _publish_mode(self) -> None:

@@ -249,7 +249,8 @@ class Launch:
 
     def gcs_args(self) -> list[str]:
         lay = self.plan.layout
-        args = [PY, "-m", "swarmctl", "gcs", str(self.plan.run_dir / "swarm.yaml"),
+        # The original config (its relative paths resolve against its own folder).
+        args = [PY, "-m", "swarmctl", "gcs", str(Path(self.plan.config.source).resolve()),
                 "--design", str(lay.design), "--run-dir", str(self.plan.run_dir),
                 "--listen", self.plan.hub]
         if (self.plan.run_dir / "mission.yaml").is_file():
@@ -281,7 +282,8 @@ class Launch:
         new = self.sup.poll()
         for e in new:
             self.exits.append(e)
-            if not e.expected and not (e.name == "gcs" and e.code == 0):
+            # Exit code 0 is a clean end (an agent after landing, the GCS after the mission).
+            if not e.expected and e.code != 0:
                 msg = e.describe()
                 log = self.sup.children[e.name].log_path
                 tail = _tail(log)
@@ -362,7 +364,7 @@ class Launch:
                 if e.name == "sim":
                     self.stop_reason = f"emulator crashed ({e.describe()})"
                     return "sim-crash"
-                if e.name.startswith("agent-") and not held:
+                if e.name.startswith("agent-") and e.code != 0 and not held:
                     held = True
                     reply = client.request_hold()
                     self.say(f"launcher: {e.name} crashed: swarm on hold ({reply})")

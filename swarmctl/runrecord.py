@@ -199,6 +199,8 @@ def read_events(root: Path, kind: str | None = None) -> list[dict[str, Any]]:
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 continue  # a line cut by a crash
+            if not isinstance(rec.get("t"), int | float):
+                continue
             if kind is None or rec.get("kind") == kind:
                 out.append(rec)
     return out
