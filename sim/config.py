@@ -247,6 +247,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
 
     entries = data.get("vehicles", None)
     listed: dict[int, dict] = {}
+    where: dict[int, str] = {}
     count = None
     if isinstance(entries, int) and not isinstance(entries, bool):
         count = int(w.number(entries, "vehicles", 1, 255, integer=True))
@@ -259,6 +260,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
                 raise w.fail(f"{path}.sysid", f"sysid {sysid} appears twice",
                              "give every vehicle its own sysid")
             listed[sysid] = entry
+            where[sysid] = path
         count = max(listed) if listed else None
     elif entries is not None:
         raise w.fail("vehicles", f"expected a count or a list, got {entries!r}",
@@ -282,7 +284,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
     vehicles = []
     for sysid in range(1, count + 1):
         entry = listed.get(sysid, {})
-        path = f"vehicles[sysid={sysid}]"
+        path = where.get(sysid, f"vehicles[sysid={sysid}]")
         if "home" in entry:
             home = _home(w, entry["home"], f"{path}.home", origin)
         else:

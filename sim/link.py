@@ -131,6 +131,12 @@ class Endpoint:
     def _deliver(self, data: bytes, addr, handle) -> None:
         if not self.alive:
             return
+        # a UDP datagram holds whole frames: never let a truncated one swallow the next datagram
+        parser = self.parser
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = mav.HEADER_LEN_V1 + 2
+        parser.have_prefix_error = False
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception:  # garbage never crashes a vehicle; the parser resynchronises

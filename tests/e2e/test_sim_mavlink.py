@@ -1,0 +1,308 @@
+"""The emulator over real UDP with pymavlink: connect, arm, take off, fly, land, refusals, rates."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from sim.testing import control, emulator_command, read_ready, write_config  # noqa: E402
+from tests.helpers import free_udp_port  # noqa: E402
+
+pytestmark = pytest.mark.e2e
+
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+
+def start(processes, tmp_path, n=1, flavour="ardupilot", extra=(), vehicles=None, **top):
+    ports = [free_udp_port() for _ in range(n)]
+    data = {"vehicles": vehicles or [{"sysid": i + 1, "ports": {"client": ports[i]}}
+                                     for i in range(n)],
+            "local_base": 0, "gcs_port": 0, "flavour": flavour, **top}
+    cfg = write_config(tmp_path / "sim.json", data)
+    proc = processes.start(emulator_command("--config", str(cfg), "--run-dir",
+                                            str(tmp_path / "run"), *extra), stderr=None)
+    info = read_ready(proc)
+    return proc, info
+
+
+class Client:
+    """A pymavlink client of one vehicle with bounded waits."""
+
+    def __init__(self, url: str, sysid: int = 1) -> None:
+        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        self.sysid = sysid
+        hb = self.m.wait_heartbeat(timeout=10)
+        assert hb is not None, "no heartbeat"
+        self.m.mav.srcSystem = 255
+
+    def wait(self, kind, timeout=5.0, cond=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.m.recv_match(type=kind, blocking=True, timeout=0.2)
+            if msg is not None and msg.get_srcSystem() == self.sysid and cond(msg):
+                return msg
+        return None
+
+    def command(self, cmd, *params, target=None, timeout=5.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.m.mav.command_long_send(target or self.sysid, 1, cmd, 0, *p)
+        ack = self.wait("COMMAND_ACK", timeout, lambda a: a.command == cmd)
+        return None if ack is None else ack.result
+
+    def heartbeat(self, cond, timeout=5.0):
+        return self.wait("HEARTBEAT", timeout, cond)
+
+    def altitude(self):
+        msg = self.wait("LOCAL_POSITION_NED", 2.0)
+        return -msg.z
+
+    def fresh_position(self):
+        """The newest LOCAL_POSITION_NED (drains what queued up while we were not reading)."""
+        last = None
+        while True:
+            msg = self.m.recv_match(type="LOCAL_POSITION_NED", blocking=False)
+            if msg is None:
+                break
+            last = msg
+        return last or self.wait("LOCAL_POSITION_NED", 2.0)
+
+    def velocity(self, vn, ve, vd, mask=3527, frame=1):
+        self.m.mav.set_position_target_local_ned_send(0, self.sysid, 1, frame, mask, 0, 0, 0,
+                                                      vn, ve, vd, 0, 0, 0, 0, 0)
+
+
+def truth(run_dir, sysid=1):
+    with open(run_dir / "truth.csv") as f:
+        return [r for r in csv.DictReader(f) if int(r["sysid"]) == sysid]
+
+
+def stop(proc):
+    proc.terminate()
+    assert proc.wait(timeout=15) == 0
+
+
+def test_ready_line_and_file_match(processes, tmp_path):
+    proc, info = start(processes, tmp_path, n=2)
+    on_disk = json.loads((tmp_path / "run" / "sim-ready.json").read_text())
+    assert on_disk == info
+    assert [v["sysid"] for v in info["vehicles"]] == [1, 2]
+    assert info["vehicles"][0]["url"].startswith("udpin:127.0.0.1:")
+    time.sleep(0.5)
+    stop(proc)
+    rows = truth(tmp_path / "run", 2)
+    assert rows and float(rows[0]["east"]) == pytest.approx(3.0)
+
+
+def test_arm_takeoff_fly_land_and_refusals(processes, tmp_path):
+    proc, info = start(processes, tmp_path, params={"LAND_SPEED": 150, "WPNAV_SPEED_UP": 400})
+    c = Client(info["vehicles"][0]["url"])
+    assert c.command(22, 0, 0, 0, 0, 0, 0, 3) == FAILED           # takeoff while disarmed
+    assert c.command(400, 1) == ACCEPTED                          # arm in STABILIZE
+    assert c.command(22, 0, 0, 0, 0, 0, 0, 3) == FAILED           # takeoff not in GUIDED
+    assert c.command(176, 1, 99) == DENIED                        # unknown mode
+    assert c.command(176, 1, 4) == ACCEPTED                       # GUIDED
+    assert c.heartbeat(lambda h: h.custom_mode == 4 and h.base_mode & 128) is not None
+    assert c.command(22, 0, 0, 0, 0, 0, 0, -1) == DENIED          # bad altitude
+    assert c.command(12345) == UNSUPPORTED
+    assert c.command(22, 0, 0, 0, 0, 0, 0, 3) == ACCEPTED
+    assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -2.9) is not None
+    assert c.command(400, 0) == FAILED                            # disarm while flying
+    start_pos = c.fresh_position()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:                            # 1 m/s east for 3 s
+        c.velocity(0.0, 1.0, 0.0)
+        time.sleep(0.1)
+    end = c.wait("LOCAL_POSITION_NED", 5, lambda m: abs(m.vy) < 0.02 and m.y > start_pos.y + 1)
+    assert end is not None, "vehicle never stopped after the setpoint timeout"
+    # 3 s commanded + 3 s GUID_TIMEOUT at 1 m/s (minus the lag): 4..7 m east, no north motion
+    assert 4.0 < end.y - start_pos.y < 7.0
+    assert abs(end.x - start_pos.x) < 0.2
+    assert c.command(21) == ACCEPTED
+    disarmed = c.heartbeat(lambda h: not h.base_mode & 128, timeout=20)
+    assert disarmed is not None and disarmed.custom_mode == 9
+    ext = c.wait("EXTENDED_SYS_STATE", 3)
+    assert ext.landed_state == 1
+    stop(proc)
+    rows = truth(tmp_path / "run")
+    assert max(float(r["up"]) for r in rows) == pytest.approx(3.0, abs=0.2)
+    assert float(rows[-1]["up"]) == pytest.approx(0.0, abs=0.01)
+    assert rows[-1]["armed"] == "0"
+    with open(tmp_path / "run" / "setpoints.csv") as f:
+        sps = list(csv.DictReader(f))
+    assert sps and all(s["applied"] == "1" for s in sps)
+
+
+def test_setpoint_masks_frames_and_ignored(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    assert c.command(176, 1, 4) == ACCEPTED
+    assert c.command(400, 1) == ACCEPTED
+    assert c.command(22, 0, 0, 0, 0, 0, 0, 2) == ACCEPTED
+    assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -1.9) is not None
+    c.velocity(1, 0, 0, mask=0)                 # acceleration not ignored -> unsupported
+    c.velocity(1, 0, 0, mask=3527, frame=6)     # GLOBAL_RELATIVE_ALT_INT frame: unsupported
+    c.velocity(1, 0, 0, mask=3527 | 512)        # force
+    # position-only, LOCAL_NED: 2 m north of home at 2 m altitude, with a yaw of 90 deg
+    c.m.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09F8, 2, 0, -2, 0, 0, 0, 0, 0, 0,
+                                               1.5708, 0)
+    pos = c.wait("LOCAL_POSITION_NED", 10, lambda m: abs(m.x - 2) < 0.05)
+    assert pos is not None and abs(pos.y) < 0.05
+    att = c.wait("ATTITUDE", 10, lambda a: abs(a.yaw - 1.5708) < 0.05)
+    assert att is not None
+    # body-frame velocity: forward is now east
+    for _ in range(10):
+        c.velocity(1, 0, 0, mask=3527, frame=8)
+        time.sleep(0.1)
+    moved = c.wait("LOCAL_POSITION_NED", 5, lambda m: m.vy > 0.5)
+    assert moved is not None and abs(moved.vx) < 0.1
+    echo = c.wait("POSITION_TARGET_LOCAL_NED", 3, lambda m: m.type_mask == 3527)
+    assert echo is not None and echo.vy == pytest.approx(1.0, abs=1e-3)
+    status = control(info["control"], "status")["vehicles"][0]
+    assert status["setpoints_ignored"] == 3
+    stop(proc)
+    with open(tmp_path / "run" / "setpoints.csv") as f:
+        ignored = [s["detail"] for s in csv.DictReader(f) if s["applied"] == "0"]
+    assert len(ignored) == 3 and any("acceleration" in d for d in ignored)
+
+
+def test_rates_follow_set_message_interval(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    assert c.command(511, 32, 40_000) == ACCEPTED     # LOCAL_POSITION_NED at 25 Hz
+    assert c.command(511, 30, 100_000) == ACCEPTED    # ATTITUDE at 10 Hz
+    assert c.command(511, 65432, 100_000) == UNSUPPORTED
+    time.sleep(0.5)
+    counts = {"LOCAL_POSITION_NED": [], "ATTITUDE": []}
+    deadline = time.monotonic() + 4.5
+    while time.monotonic() < deadline:
+        msg = c.m.recv_match(type=list(counts), blocking=True, timeout=0.2)
+        if msg is not None:
+            counts[msg.get_type()].append(msg.time_boot_ms)
+    # count by the vehicle's own clock, so a slow client on a busy machine does not matter
+    for name, hz in (("LOCAL_POSITION_NED", 25), ("ATTITUDE", 10)):
+        stamps = counts[name]
+        t0 = stamps[0] + 200
+        window = [t for t in stamps if t0 <= t < t0 + 3000]
+        assert abs(len(window) / 3.0 - hz) <= 0.1 * hz, (name, len(window))
+    stop(proc)
+
+
+def test_messages_for_other_sysids_are_ignored(processes, tmp_path):
+    proc, info = start(processes, tmp_path, n=2)
+    c = Client(info["vehicles"][0]["url"], sysid=1)
+    assert c.command(400, 1, target=2, timeout=1.5) is None     # vehicle 1 must not answer
+    assert c.heartbeat(lambda h: True).base_mode & 128 == 0
+    assert control(info["control"], "status")["vehicles"][0]["foreign_ignored"] >= 1
+    assert c.command(400, 1) == ACCEPTED                           # broadcast-free, own sysid
+    stop(proc)
+
+
+def test_mavlink1_commands_are_accepted(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    msg = c.m.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    c.m.write(msg.pack(c.m.mav, force_mavlink1=True))
+    assert c.wait("COMMAND_ACK", 5, lambda a: a.command == 400).result == ACCEPTED
+    stop(proc)
+
+
+def test_garbage_never_crashes_it(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    port = info["vehicles"][0]["vehicle_port"]
+    good = c.m.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.m.mav)
+    bad_crc = good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]])
+    junk = [os.urandom(n) for n in (1, 7, 64, 280, 1500)] + [good[:5], good[:-1], bad_crc,
+                                                                b"\xfd" * 300, b"\xfe\xff" * 100]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _ in range(20):
+            for j in junk:
+                s.sendto(j, ("127.0.0.1", port))
+    time.sleep(0.5)
+    assert proc.poll() is None
+    assert c.heartbeat(lambda h: h.base_mode & 128 == 0) is not None  # bad CRC arm not applied
+    assert c.command(400, 1) == ACCEPTED
+    stop(proc)
+
+
+def test_px4_flavour_offboard_and_loss_failsafe(processes, tmp_path):
+    proc, info = start(processes, tmp_path, flavour="px4")
+    c = Client(info["vehicles"][0]["url"])
+    hb = c.heartbeat(lambda h: True)
+    assert hb.autopilot == 12 and hb.custom_mode == (4 << 16 | 3 << 24)
+    assert c.command(400, 1) == ACCEPTED
+    assert c.command(22, *[float("nan")] * 7) == ACCEPTED          # MIS_TAKEOFF_ALT 2.5 m
+    assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -2.4) is not None
+    assert c.heartbeat(lambda h: h.custom_mode == (4 << 16 | 3 << 24), 5) is not None
+    assert c.command(176, 1, 6, 0) == TEMP_REJECTED                # OFFBOARD without a stream
+    for _ in range(5):
+        c.velocity(0, 0, 0)
+        time.sleep(0.1)
+    assert c.command(176, 1, 6, 0) == ACCEPTED
+    seen_offboard = False
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and not seen_offboard:
+        c.velocity(0, 0, 0)
+        hb = c.heartbeat(lambda h: True, 0.1)
+        seen_offboard = hb is not None and hb.custom_mode == 6 << 16
+    assert seen_offboard
+    t_stop = time.monotonic()                                     # stream stops: 1 s failsafe
+    back = c.heartbeat(lambda h: h.custom_mode == (4 << 16 | 3 << 24), 5)
+    assert back is not None and time.monotonic() - t_stop < 3.0
+    stop(proc)
+
+
+def test_kill_on_request_and_die_at(processes, tmp_path):
+    proc, info = start(processes, tmp_path, n=2, extra=("--die", "2@1.0"))
+    c = Client(info["vehicles"][0]["url"])
+    assert control(info["control"], "kill 1") == {"ok": True, "sysid": 1, "alive": False}
+    time.sleep(0.3)
+    while c.m.recv_match(blocking=False) is not None:
+        pass
+    assert c.wait("HEARTBEAT", 2.5) is None
+    assert control(info["control"], "revive 1")["alive"] is True
+    assert c.wait("HEARTBEAT", 3) is not None
+    time.sleep(1.0)
+    assert control(info["control"], "status")["vehicles"][1]["alive"] is False
+    stop(proc)
+
+
+def test_port_collision_and_bad_config_exit_nonzero(processes, tmp_path):
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # as pymavlink udpin does
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    cfg = write_config(tmp_path / "c.json", {"vehicles": [{"ports": {"client": free_udp_port(),
+                                                                     "local": port}}],
+                                             "gcs_port": 0})
+    proc = processes.start(emulator_command("--config", str(cfg), "--run-dir",
+                                            str(tmp_path / "r")))
+    out, _ = proc.communicate(timeout=30)
+    taken.close()
+    assert proc.returncode == 2 and "SIM READY" not in out
+    assert f"127.0.0.1:{port} is already in use" in out
+    cfg = write_config(tmp_path / "bad.json", {"vehicles": [{"faults": {"loss_in": 2}}]})
+    proc = processes.start(emulator_command("--config", str(cfg)))
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and "vehicles[0].faults.loss_in" in out and "Traceback" not in out
+
+
+def test_tlog_is_readable_by_pymavlink(processes, tmp_path):
+    proc, info = start(processes, tmp_path, extra=("--tlog",))
+    c = Client(info["vehicles"][0]["url"])
+    assert c.command(400, 1) == ACCEPTED
+    time.sleep(0.5)
+    stop(proc)
+    log = mavutil.mavlink_connection(str(tmp_path / "run" / "vehicle-1.tlog"))
+    kinds = set()
+    while (msg := log.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
