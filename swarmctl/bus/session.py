@@ -51,6 +51,9 @@ class BusConfig:
     gossip: bool = True
 
     def __post_init__(self) -> None:
+        if self.listen is None:  # normalise, so equal configs compare equal after a round trip
+            default = DEFAULT_PEER_LISTEN if self.mode == "peer" else ()
+            object.__setattr__(self, "listen", default)
         if self.mode not in MODES:
             raise BusError(f"bus.mode {self.mode!r} is not one of {', '.join(MODES)}")
         for ep in self.connect:
@@ -74,6 +77,7 @@ class BusConfig:
             "connect": list(self.connect),
             "listen": list(self.listen_endpoints),
             "connect_timeout": self.connect_timeout,
+            "gossip": self.gossip,
         }
 
     @classmethod
@@ -107,6 +111,8 @@ class BusConfig:
             )
         except (TypeError, ValueError) as exc:
             raise BusError(f"{where}: {exc}") from exc
+        except BusError as exc:
+            raise BusError(f"{where}: {exc}") from None
 
     def zenoh_config(self):  # -> zenoh.Config
         import zenoh

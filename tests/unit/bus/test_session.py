@@ -1,0 +1,77 @@
+"""Sessions on loopback: hub + gossiping peers deliver; unreachable endpoints fail loudly."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from swarmctl.bus.codec import AgentState, encode
+from swarmctl.bus.errors import BusError
+from swarmctl.bus.keys import SwarmKeys
+from swarmctl.bus.neighbours import subscribe_neighbours
+from swarmctl.bus.presence import AgentPresence, declare_alive
+from swarmctl.bus.session import BusConfig, open_session
+from tests.helpers import free_tcp_port
+
+
+def test_peers_with_a_hub_form_a_mesh_and_see_presence() -> None:
+    hub_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    hub = BusConfig(mode="peer", listen=(hub_ep,))
+    peer = BusConfig(mode="peer", connect=(hub_ep,))
+    keys = SwarmKeys("unit")
+    with open_session(hub), open_session(peer) as a, open_session(peer) as b:
+        token = declare_alive(a, keys.alive_agent(7))
+        presence = AgentPresence(b, keys)
+        ns = subscribe_neighbours(b, keys, [7])
+        try:
+            assert presence.wait_for([7], 10) == frozenset()
+            deadline = time.monotonic() + 10
+            while ns.slots[0] is None and time.monotonic() < deadline:
+                a.put(keys.state(7), encode(AgentState(7, 1, time.time(), (1, 2, 3), (0, 0, 0))))
+                a.put(keys.state(7), b"\x00junk")
+                time.sleep(0.05)
+            assert ns.slots[0] is not None and ns.slots[0][0].position == (1.0, 2.0, 3.0)
+            assert ns.drops.total >= 1
+            token.undeclare()
+            deadline = time.monotonic() + 10
+            while 7 in presence.alive and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert 7 not in presence.alive
+        finally:
+            ns.close()
+            presence.close()
+
+
+def test_peer_with_unreachable_endpoint_raises() -> None:
+    cfg = BusConfig(mode="peer", connect=(f"tcp/127.0.0.1:{free_tcp_port()}",), connect_timeout=0.5)
+    with pytest.raises(BusError, match="no Zenoh router or peer reachable"):
+        with open_session(cfg):
+            pass
+
+
+def test_client_without_router_raises() -> None:
+    cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{free_tcp_port()}",),
+                    connect_timeout=0.5)
+    with pytest.raises(BusError):
+        with open_session(cfg):
+            pass
+
+
+@pytest.mark.parametrize("raw, match", [
+    ({"mode": "mesh"}, "not one of"),
+    ({"mode": "client"}, "needs bus.connect"),
+    ({"connect": ["127.0.0.1:7447"]}, "not a Zenoh locator"),
+    ({"listen": 7447}, "list of endpoints"),
+    ({"conect": []}, "unknown field"),
+])
+def test_bad_bus_configs_name_the_field(raw, match) -> None:
+    with pytest.raises(BusError, match=match):
+        BusConfig.from_dict(raw)
+
+
+def test_bus_config_round_trip_and_default_listen() -> None:
+    cfg = BusConfig.from_dict({"mode": "peer", "connect": "tcp/127.0.0.1:1"})
+    assert cfg.listen_endpoints == ("tcp/127.0.0.1:0",)
+    assert BusConfig.from_dict(cfg.to_dict()) == BusConfig(
+        "peer", ("tcp/127.0.0.1:1",), ("tcp/127.0.0.1:0",))
