@@ -11,7 +11,7 @@ vehicles:
   altitude_step: 0.0            # m per agent id (altitude layers)
   speed_limit: 3.0              # m/s, applied by every agent (clips are counted)
   geofence_radius: 120.0        # m around the origin
-  scatter: {radius: 14.0, min_separation: 4.0, seed: 8}
+  scatter: {radius: 4.0, min_separation: 3.0, seed: 8, around_shape: true}
 control:
   rate_hz: 50
   stale_after: 0.5

@@ -38,9 +38,12 @@ class LaunchError(SwarmctlError):
 
 
 # ------------------------------------------------------------------------------------ prepare
-def scatter_homes(n: int, radius: float, min_separation: float, seed: int) -> np.ndarray:
-    """n take-off points (east, north) uniform in a disc, pairwise >= min_separation (seeded)."""
+def scatter_homes(n: int, radius: float, min_separation: float, seed: int,
+                  centres: np.ndarray | None = None) -> np.ndarray:
+    """n take-off points (east, north), pairwise >= min_separation (seeded): uniform in a disc
+    of `radius` around each of `centres` (n x 2), or around the origin."""
     rng = np.random.default_rng(seed)
+    centres = np.zeros((n, 2)) if centres is None else np.asarray(centres, float)[:, :2]
     pts: list[np.ndarray] = []
     tries = 0
     while len(pts) < n:
@@ -50,7 +53,7 @@ def scatter_homes(n: int, radius: float, min_separation: float, seed: int) -> np
                 f"cannot place {n} take-off points {min_separation:g} m apart in a disc of "
                 f"{radius:g} m; raise vehicles.scatter.radius or lower min_separation")
         r, a = radius * math.sqrt(rng.random()), 2 * math.pi * rng.random()
-        p = np.array([r * math.cos(a), r * math.sin(a)])
+        p = centres[len(pts)] + np.array([r * math.cos(a), r * math.sin(a)])
         if all(np.linalg.norm(p - q) >= min_separation for q in pts):
             pts.append(p)
     return np.array(pts)
@@ -134,7 +137,9 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     check_mission(mission, book, msource)
     n = int(design["n"])
     sc = config.vehicles.scatter
-    homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed)
+    ref = np.asarray(design["reference"], dtype=float)
+    centres = config.scale * (ref - ref.mean(axis=0)) if sc.around_shape else None
+    homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed, centres)
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"

@@ -247,11 +247,15 @@ class Origin:
 
 @dataclass(frozen=True)
 class Scatter:
-    """Take-off positions: uniform in a disc of `radius` m, at least `min_separation` apart."""
+    """Take-off positions, at least `min_separation` apart (seeded). `around_shape`: each agent
+    uniform in a disc of `radius` m around its place in scale * p* (so the shape the formation
+    acquires is a well-conditioned affine image); otherwise uniform in one disc of `radius` m
+    (the affine image then is whatever the projection of that cloud onto S is, possibly thin)."""
 
     radius: float = 15.0
     min_separation: float = 3.0
     seed: int = 1
+    around_shape: bool = True
 
 
 @dataclass(frozen=True)
@@ -325,7 +329,8 @@ def parse_swarm(data: Any, source: str = "<swarm>") -> SwarmConfig:
     s = v.child("scatter")
     scatter = Scatter(s.number("radius", Scatter.radius, low=0.0),
                       s.number("min_separation", Scatter.min_separation, low=0.0),
-                      s.integer("seed", Scatter.seed, low=0, high=2**32 - 1))
+                      s.integer("seed", Scatter.seed, low=0, high=2**32 - 1),
+                      s.flag("around_shape", True))
     s.done()
     shared = v.flag("shared_origin", False)
     vehicles = Vehicles(
