@@ -277,7 +277,7 @@ def test_6_bad_inputs_are_refused_and_the_swarm_is_unaffected(flight):
     assert st["dropped"].max() > 0  # agents counted the garbage ...
     assert flight["info"]["outcome"] == "completed"  # ... and flew the mission to the end
     fly_modes = [e["name"] for e in read_events(run_dir, "mode") if e["command"] == "fly"]
-    assert fly_modes == ["consensus", "escort"]  # the refused requests changed nothing
+    assert fly_modes == ["form", "consensus", "escort"]  # the refused requests changed nothing
 
 
 def test_6_wrong_config_is_refused_before_anything_starts(tmp_path):
