@@ -65,7 +65,7 @@ def test_square_swarm_flies_switches_holds_and_lands(processes, tmp_path) -> Non
     try:
         agents = {}
         for row, veh in zip(rows, ready["vehicles"], strict=True):
-            s = settings_for(row, veh["url"], hub, tmp_path, altitude=3.0 + row["id"] * 0.5)
+            s = settings_for(row, veh["url"], hub, tmp_path, altitude=1.5 + row["id"] * 0.3)
             agents[row["id"]] = start_agent(processes, s, tmp_path)
 
         def flying() -> bool:
