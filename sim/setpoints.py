@@ -3,7 +3,8 @@
 type_mask bits mean "ignore this field": X 1, Y 2, Z 4, VX 8, VY 16, VZ 32, AX 64, AY 128,
 AZ 256, FORCE 512, YAW 1024, YAW_RATE 2048. Supported: position (bits 1|2|4 clear), velocity
 (8|16|32 clear) or both (velocity as feed-forward); acceleration must be ignored (all of 64|128|256
-set) and FORCE clear. Position bits must be all clear or all set, and so must velocity bits.
+set), which makes the FORCE bit meaningless (MAVProxy's `velocity` sends 4039 with it set).
+Position bits must be all clear or all set, and so must velocity bits.
 Frames: LOCAL_NED 1 (positions from the vehicle's home), LOCAL_OFFSET_NED 7 (from where it is),
 BODY_NED 8 / BODY_OFFSET_NED 9 (offsets and velocities rotated by the heading psi:
   east = x sin psi + y cos psi,  north = x cos psi - y sin psi).
@@ -31,8 +32,6 @@ class Target:
 def decode(msg, frames: tuple[int, ...], pos_enu, home_enu, heading: float) -> Target | str:
     """The target a setpoint asks for, or a string saying why it is ignored."""
     mask = int(msg.type_mask)
-    if mask & FORCE_BIT:
-        return f"unsupported type_mask {mask}: force setpoints"
     if mask & ACC_BITS != ACC_BITS:
         return f"unsupported type_mask {mask}: acceleration setpoints"
     pos_bits, vel_bits = mask & POS_BITS, mask & VEL_BITS

@@ -149,7 +149,7 @@ def test_setpoint_masks_frames_and_ignored(processes, tmp_path):
     assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -1.9) is not None
     c.velocity(1, 0, 0, mask=0)                 # acceleration not ignored -> unsupported
     c.velocity(1, 0, 0, mask=3527, frame=6)     # GLOBAL_RELATIVE_ALT_INT frame: unsupported
-    c.velocity(1, 0, 0, mask=3527 | 512)        # force
+    c.velocity(1, 0, 0, mask=3527 & ~1)         # x position used, y/z not: partial axes
     # position-only, LOCAL_NED: 2 m north of home at 2 m altitude, with a yaw of 90 deg
     c.m.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09F8, 2, 0, -2, 0, 0, 0, 0, 0, 0,
                                                1.5708, 0)

@@ -1,4 +1,4 @@
-"""Unmodified MAVSDK (4.x native binding) connects, arms, takes off and flies the default flavour."""
+"""Unmodified MAVSDK (4.x native binding) connects, arms, takes off and flies the emulator."""
 
 from __future__ import annotations
 
