@@ -1,0 +1,137 @@
+"""One real agent + the real emulator; the test plays its three neighbours and the GCS on Zenoh.
+
+The agent joins late: it gets the current mode (a translation) from the mode queryable at start,
+takes off, and flies with the moving neighbours at the mode's velocity; a neighbour that goes
+silent puts it in hold within stale_after and back in flight when it returns; SIGTERM stops it
+cleanly (exit 0, session closed, logs flushed).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from swarmctl.bus.codec import AgentState, Command, ModeCommand, decode_state, decode_status, encode
+from swarmctl.bus.keys import SwarmKeys
+from swarmctl.bus.presence import declare_alive
+from tests.e2e.test_agent_support import (
+    SQUARE,
+    SQUARE_EDGES,
+    SQUARE_W,
+    Hub,
+    design_rows,
+    read_csv,
+    settings_for,
+    start_agent,
+    start_emulator,
+    wait_for,
+)
+
+pytestmark = pytest.mark.e2e
+SCALE = 4.0
+SPEED = 1.0  # m/s east: t1 = SPEED / SCALE on the reference (Lemma 1: velocity = A t)
+
+
+class FakeNeighbours:
+    """Agents 2, 3, 4 at SCALE * p*, moving east at SPEED, publishing at 20 Hz."""
+
+    def __init__(self, hub: Hub, keys: SwarmKeys) -> None:
+        self.hub, self.keys = hub, keys
+        self.tokens = [declare_alive(hub.session, keys.alive_agent(j)) for j in (2, 3, 4)]
+        self.silent: set[int] = set()
+        self.t0 = time.time()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def position(self, j: int, t: float) -> tuple[float, float, float]:
+        p = SCALE * SQUARE[j - 1]
+        return (float(p[0] + SPEED * (t - self.t0)), float(p[1]), 2.0)
+
+    def _run(self) -> None:
+        seq = 0
+        while not self.stop.wait(0.05):
+            seq += 1
+            now = time.time()
+            for j in (2, 3, 4):
+                if j not in self.silent:
+                    state = AgentState(j, seq, now, self.position(j, now), (SPEED, 0.0, 0.0), 1)
+                    self.hub.session.put(self.keys.state(j), encode(state))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2)
+        for tok in self.tokens:
+            tok.undeclare()
+
+
+def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigterm(
+        processes, tmp_path) -> None:
+    row = design_rows(SQUARE, SQUARE_EDGES, SQUARE_W)[0]
+    _, ready = start_emulator(processes, tmp_path, [(-6.0, -2.0)])
+    hub = Hub()
+    keys = SwarmKeys("e2e")
+    translate = ModeCommand(7, time.time() - 5, time.time() - 5, "translate", Command.FLY,
+                            ((0.0, 0.0), (0.0, 0.0)), (SPEED / SCALE, 0.0))
+    queried = threading.Event()
+
+    def on_query(query) -> None:  # the GCS's answer to late joiners: the current mode
+        queried.set()
+        query.reply(keys.mode, encode(translate))
+
+    queryable = hub.session.declare_queryable(keys.mode, on_query)
+    states: list[AgentState] = []
+    statuses: list = []
+    subs = [hub.session.declare_subscriber(keys.state(1),
+                                           lambda s: states.append(decode_state(s.payload))),
+            hub.session.declare_subscriber(keys.status(1),
+                                           lambda s: statuses.append(decode_status(s.payload)))]
+    fakes = FakeNeighbours(hub, keys)
+    try:
+        settings = settings_for(row, ready["vehicles"][0]["url"], hub, tmp_path, altitude=2.0,
+                                stale_after=0.4)
+        agent = start_agent(processes, settings, tmp_path)
+        assert queried.wait(20), "the agent never asked for the current mode"
+        wait_for(lambda: statuses and statuses[-1].mode_seq == 7, 20, "mode seq 7 active")
+
+        def tracking() -> bool:
+            if len(states) < 40:
+                return False
+            s = states[-1]
+            target = fakes.position(2, s.t)  # agent 1 sits at SCALE*p1* = SCALE*p2* - (2S, 0)
+            return (abs(s.position[0] - (target[0] - 2 * SCALE)) < 0.3
+                    and abs(s.position[1] - target[1]) < 0.3)
+
+        wait_for(tracking, 30, "agent 1 to take its place in the moving square")
+        time.sleep(2.0)
+        recent = [s for s in states if s.t > time.time() - 1.5 and s.flags & 1]
+        vel = np.mean([s.velocity[:2] for s in recent], axis=0)
+        assert vel[0] == pytest.approx(SPEED, rel=0.1) and abs(vel[1]) < 0.1, vel
+
+        # neighbour 3 goes silent: hold within stale_after, then flight again when it is back
+        silent_at = time.time()
+        fakes.silent.add(3)
+        wait_for(lambda: statuses[-1].stale == (3,), 5, "neighbour 3 reported stale")
+        time.sleep(0.5)
+        fakes.silent.clear()
+        wait_for(lambda: statuses[-1].stale == (), 5, "neighbour 3 fresh again")
+        time.sleep(0.5)
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=15) == 0, agent.stdout.read()
+        rows = read_csv(tmp_path / "agent-1.csv")
+        hold_ts = [float(r["t"]) for r in rows if r["hold"] == "1" and float(r["t"]) > silent_at]
+        assert hold_ts and hold_ts[0] - silent_at <= 0.4 + 0.2, hold_ts[:1]
+        assert rows[-1]["hold"] == "0"  # recovered
+        log = (tmp_path / "agent-1.log").read_text()
+        assert "current mode from the GCS: 'translate' seq 7" in log
+        assert "stop requested (signal)" in log and "exit: phase STOPPED" in log
+    finally:
+        fakes.close()
+        for sub in subs:
+            sub.undeclare()
+        queryable.undeclare()
+        hub.close()
