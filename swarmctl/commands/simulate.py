@@ -9,6 +9,7 @@ growth); optionally writes the trajectory (CSV/NPZ) and a paper-style PNG.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -46,15 +47,30 @@ class Scenario:
     h_critical: float | None  # exact critical gain of the (scaled) mode, if the design gives it
 
 
+@functools.lru_cache(maxsize=8)
+def _designed(path: str, mtime_ns: int):
+    """(config, design) of a formation file; cached so figures/tests design each file once."""
+    from swarmctl.config.formation import load_formation
+    from swarmctl.formation.design import design_formation
+
+    cfg = load_formation(path)
+    return cfg, design_formation(cfg)
+
+
+def design_of(config: str | Path):
+    path = Path(config)
+    try:
+        mtime = path.stat().st_mtime_ns
+    except OSError:
+        mtime = -1  # let the loader report the missing file in its own words
+    return _designed(str(path), mtime)
+
+
 def load_scenario(
     config: str | Path, mode: str, h: float | None = None, scale: float = 1.0
 ) -> Scenario:
     """Design `config` and build the closed loop of `mode` at gain h and overall scale kappa."""
-    from swarmctl.config.formation import load_formation
-    from swarmctl.formation.design import design_formation
-
-    cfg = load_formation(config)
-    design = design_formation(cfg)
+    cfg, design = design_of(config)
     modes = list(cfg.modes)
     if mode not in modes:
         raise SimulateError(

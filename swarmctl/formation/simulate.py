@@ -177,7 +177,9 @@ def simulate_exact(A: Matrix, P0: np.ndarray, times: np.ndarray) -> Trajectory:
                 cache[key] = scipy.linalg.expm(Ad * gap)
             P = cache[key] @ P
         positions[k] = P
-    velocities = Ad @ positions  # batched BLAS over the samples
+    # V = A P for all samples in one product (n x n) @ (n x T m); sparse A stays sparse
+    flat = positions.transpose(1, 0, 2).reshape(P0.shape[0], -1)
+    velocities = np.asarray(A @ flat).reshape(P0.shape[0], times.size, -1).transpose(1, 0, 2)
     return Trajectory(times, positions, velocities, "expm", int(np.count_nonzero(gaps)))
 
 
