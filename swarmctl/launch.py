@@ -88,6 +88,10 @@ def compute_design(formation_path: Path) -> dict[str, Any]:
     return json.loads(json.dumps(design_formation(load_formation(formation_path)).to_json()))
 
 
+def n_agents(design: dict[str, Any]) -> int:
+    return int(design["n"])
+
+
 def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
     """Refuse a mission whose modes or parameters the GCS could not fly, before any take-off."""
     for i, phase in enumerate(mission.phases):
@@ -125,14 +129,14 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             runs_base: str | Path = "runs") -> RunPlan:
     config = load_swarm(config_path)
     mpath = Path(mission_path) if mission_path else config.mission
+    if design is None:
+        design = compute_design(config.formation)
     if mode is not None or mpath is None:
-        mission = default_mission(mode, duration)
+        mission = default_mission(mode, duration, takeoff_timeout=60.0 + 1.0 * n_agents(design))
         msource = f"--mode {mode}" if mode else "the default mission"
     else:
         mission = load_mission(mpath)
         msource = str(mpath)
-    if design is None:
-        design = compute_design(config.formation)
     book = ModeBook(design, config.kappa)
     check_mission(mission, book, msource)
     n = int(design["n"])
@@ -172,6 +176,8 @@ def agent_settings(plan: RunPlan, i: int):
         origin=Origin(v.origin.lat, v.origin.lon, v.origin.alt),
         shared_origin=v.shared_origin, run_dir=str(plan.layout.agents),
         status_period=1.0 / c.status_hz,
+        # Processes start one after another on a shared host: big swarms need longer waits.
+        neighbour_wait=30.0 + 1.0 * plan.n, takeoff_timeout=60.0 + 1.0 * plan.n,
     )
 
 
@@ -371,8 +377,7 @@ class Launch:
                     return "sim-crash"
                 if e.name.startswith("agent-") and e.code != 0 and not held:
                     held = True
-                    reply = client.request_hold()
-                    self.say(f"launcher: {e.name} crashed: swarm on hold ({reply})")
+                    self._hold_after_crash(client, e)
             if time.monotonic() - last_print > (0.5 if not ready else 2.0):
                 last_print = time.monotonic()
                 s = client.ping()
@@ -386,6 +391,20 @@ class Launch:
                         f"{s.get('expected')}  airborne {s.get('airborne')}  "
                         f"shape error {'-' if err is None else f'{err:.4f}'}")
             time.sleep(0.05)
+
+    def _hold_after_crash(self, client, e: Exit) -> None:
+        """Safe hold after an agent crash, unless the GCS already acted on the loss itself
+        (its mission's on_agent_lost: hold or land) — then the mission's choice stands."""
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            s = client.ping()
+            if s is not None and s.get("lost"):
+                self.say(f"launcher: {e.name} crashed; the ground station reports agents "
+                         f"{s['lost']} lost and is in {s.get('phase')} ({s.get('command')})")
+                return
+            time.sleep(0.2)
+        reply = client.request_hold()
+        self.say(f"launcher: {e.name} crashed: swarm on hold ({reply})")
 
     def _land(self, client) -> None:
         """Land the swarm through the GCS (or directly if the GCS is gone) and wait, bounded."""

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
     design = (json.loads(Path(args.design).read_text()) if args.design
               else compute_design(config.formation))
     if args.mode or not (args.mission or config.mission):
-        mission = default_mission(args.mode, args.duration)
+        mission = default_mission(args.mode, args.duration,
+                                  takeoff_timeout=60.0 + 1.0 * int(design["n"]))
         source = f"--mode {args.mode}"
     else:
         path = Path(args.mission) if args.mission else config.mission

@@ -225,13 +225,14 @@ def load_mission(path: str | Path) -> Mission:
     return parse_mission(read_yaml(path), str(path))
 
 
-def default_mission(mode: str | None = None, duration: float | None = None) -> Mission:
+def default_mission(mode: str | None = None, duration: float | None = None,
+                    takeoff_timeout: float = 120.0) -> Mission:
     """`swarmctl run --mode NAME --duration S` without a mission file: take off, fly, land."""
     fly = Phase(
         name=mode or "form", action="mode", mode=mode or "form",
         until=Until(elapsed=duration) if duration else Until(), timeout=None,
     )
-    return Mission("default", (Phase("takeoff", "takeoff", timeout=60.0), fly,
+    return Mission("default", (Phase("takeoff", "takeoff", timeout=takeoff_timeout), fly,
                                Phase("land", "land")), "land", "continue", "<default>")
 
 

@@ -1,0 +1,229 @@
+"""`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15]`: whole-swarm benchmark.
+
+Per size N: a real run (emulator + GCS + N agent processes on this host, Zenoh on loopback,
+MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, then lands. Printed:
+
+  start-up      s from launch to the last agent's liveliness token / to all N airborne
+  latency       neighbour state received -> setpoint sent (agent CSV `latency`), p50 / p99, ms
+  jitter        tick start - tick time (agent CSV `lateness`), p50 / p99, ms; achieved rate
+  cpu / rss     per agent process (mean over agents, sampled during the hold), % of one core, MB
+  sim, gcs      CPU of the emulator and of the ground station, %
+  bus msgs/s    states published (N x achieved rate) and delivered to subscribers (sum of
+                neighbour counts x rate; the GCS's own all-states subscription on top)
+  shape error   truth at the end of the hold (distance to S, relative)
+
+Formations: N = 8 is the paper's (configs/paper8.yaml); other N are seeded generic formations
+(points jittered on a grid, neighbours = the 6 nearest) written as formation files and designed
+by the formation engine. The machine is shared: numbers are indicative, rerun to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sizes", default="8,20,50,100", help="comma-separated swarm sizes")
+    parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz")
+    parser.add_argument("--rate-100", type=float, default=20.0,
+                        help="control rate for N >= 100 (the target is 20 Hz); 0 = --rate")
+    parser.add_argument("--hold", type=float, default=15.0, help="seconds of steady flight")
+    parser.add_argument("--keep", action="store_true", help="keep the run directories")
+    parser.add_argument("--out", help="write the results as JSON here")
+
+
+def generic_formation(n: int, seed: int, path: Path) -> Path:
+    """A seeded generic 2D formation file: jittered grid points, edges to the 6 nearest."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    pts = np.array([(i % side, i // side) for i in range(n)], float)
+    pts += rng.uniform(-0.3, 0.3, pts.shape)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+    edges = set()
+    for i in range(n):
+        for j in np.argsort(d[i])[1:7]:
+            edges.add((min(i, int(j)) + 1, max(i, int(j)) + 1))
+    path.write_text(json.dumps({
+        "name": f"generic{n}",
+        "reference": [[round(float(x), 4), round(float(y), 4)] for x, y in pts],
+        "edges": sorted([list(e) for e in edges]),
+    }))
+    return path
+
+
+def _swarm_file(d: Path, n: int, formation: Path, rate: float) -> Path:
+    cfg = d / f"bench{n}.yaml"
+    stale = max(0.5, 5.0 / rate)
+    cfg.write_text(
+        f"name: bench{n}\nformation: {formation}\nscale: 4.0\n"
+        f"vehicles: {{altitude: 3.0, speed_limit: 3.0, geofence_radius: 1000, "
+        f"scatter: {{radius: 1.5, min_separation: 1.0, seed: {n}}}}}\n"
+        f"control: {{rate_hz: {rate:g}, stale_after: {stale:g}, "
+        f"activation_margin: {max(0.3, 10.0 / rate):g}}}\n")
+    return cfg
+
+
+class _Sampler(threading.Thread):
+    """Samples CPU and RSS of the run's processes (pids from run.json) during a window."""
+
+    def __init__(self, run_json: Path) -> None:
+        super().__init__(daemon=True)
+        self.run_json = run_json
+        self.active = threading.Event()
+        self.done = threading.Event()
+        self.cpu: dict[str, list[float]] = {}
+        self.rss: dict[str, list[float]] = {}
+
+    def run(self) -> None:
+        import psutil
+
+        procs: dict[str, psutil.Process] = {}
+        while not self.done.is_set():
+            if not procs and self.run_json.is_file():
+                try:
+                    pids = json.loads(self.run_json.read_text()).get("pids", {})
+                    procs = {k: psutil.Process(v) for k, v in pids.items()}
+                    for p in procs.values():
+                        p.cpu_percent(None)
+                except (json.JSONDecodeError, psutil.Error):
+                    procs = {}
+            if procs and self.active.is_set():
+                for name, p in procs.items():
+                    try:
+                        self.cpu.setdefault(name, []).append(p.cpu_percent(None))
+                        self.rss.setdefault(name, []).append(p.memory_info().rss / 2**20)
+                    except psutil.Error:
+                        pass
+            self.done.wait(1.0)
+
+
+def _percentiles(x: np.ndarray) -> tuple[float, float]:
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return float("nan"), float("nan")
+    return float(np.percentile(x, 50)), float(np.percentile(x, 99))
+
+
+def bench_one(n: int, rate: float, hold: float, workdir: Path) -> dict:
+    from swarmctl.launch import Launch, prepare
+    from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
+
+    if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
+        formation = ROOT / "configs" / "paper8.yaml"
+    else:
+        formation = generic_formation(n, seed=n, path=workdir / f"generic{n}.json")
+    cfg = _swarm_file(workdir, n, formation, rate)
+    run_dir = workdir / f"run{n}"
+    t_design = time.monotonic()
+    plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir)
+    design_s = time.monotonic() - t_design
+    sampler = _Sampler(RunLayout(run_dir).run_json)
+    sampler.start()
+    t0 = time.time()
+    launch = Launch(plan, quiet=True, ready_timeout=180.0)
+
+    def arm_sampler() -> None:  # sample only the steady part (after take-off)
+        while not sampler.done.is_set():
+            try:
+                ph = [e for e in read_events(run_dir, "phase") if e.get("phase") == "form"]
+            except Exception:
+                ph = []
+            if ph:
+                time.sleep(2.0)
+                sampler.active.set()
+                return
+            time.sleep(0.3)
+
+    threading.Thread(target=arm_sampler, daemon=True).start()
+    code = launch.run()
+    sampler.done.set()
+    lay = RunLayout(run_dir)
+    events = read_events(run_dir)
+    alive_t = [e["t"] for e in events if e["kind"] == "alive"]
+    form = [e["t"] for e in events if e["kind"] == "phase" and e.get("phase") == "form"]
+    land = [e["t"] for e in events if e["kind"] == "mode" and e.get("command") == "land"]
+    t_a = form[0] + 2.0 if form else t0
+    t_b = land[0] if land else time.time()
+    lat, late, ticks, span = [], [], 0, 0.0
+    for i in range(1, n + 1):
+        try:
+            c = read_csv(lay.agent_csv(i))
+        except Exception:
+            continue
+        sel = (c["t"] >= t_a) & (c["t"] <= t_b)
+        lat.append(c["latency"][sel])
+        late.append(c["lateness"][sel])
+        ticks += int(sel.sum())
+        span = max(span, t_b - t_a)
+    lat_a = np.concatenate(lat) if lat else np.array([])
+    late_a = np.concatenate(late) if late else np.array([])
+    achieved = ticks / n / span if span > 0 else float("nan")
+    degrees = sum(len(a["neighbours"]) for a in plan.design["agents"])
+    agents = [k for k in sampler.cpu if k.startswith("agent-")]
+    err = float("nan")
+    try:
+        from swarmctl.formation.shape import shape_error
+
+        tr = tracks_from_columns(read_csv(lay.truth), "time_unix", "sysid",
+                                 ("east", "north", "up"), ("v_east", "v_north", "v_up"))
+        k = min(np.searchsorted(tr.times, t_b), len(tr.times) - 1)
+        err = shape_error(np.asarray(plan.design["reference"]), tr.positions[k, :, :2])
+    except Exception:
+        pass
+    p50, p99 = _percentiles(lat_a * 1e3)
+    j50, j99 = _percentiles(late_a * 1e3)
+    mean = lambda xs: float(np.mean(xs)) if xs else float("nan")
+    return {
+        "n": n, "rate": rate, "exit": code, "design_s": round(design_s, 2),
+        "startup_alive_s": round(max(alive_t) - t0, 2) if alive_t else None,
+        "startup_airborne_s": round(form[0] - t0, 2) if form else None,
+        "latency_ms": (round(p50, 3), round(p99, 3)), "jitter_ms": (round(j50, 3), round(j99, 3)),
+        "achieved_hz": round(achieved, 2),
+        "cpu_agent_pct": round(mean([mean(sampler.cpu[k]) for k in agents]), 1),
+        "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
+        "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),
+        "cpu_gcs_pct": round(mean(sampler.cpu.get("gcs", [])), 1),
+        "states_per_s": round(n * achieved, 0),
+        "delivered_per_s": round(degrees * achieved, 0),
+        "shape_error": err, "run_dir": str(run_dir),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    import shutil
+
+    sizes = [int(s) for s in str(args.sizes).split(",") if s.strip()]
+    base = Path(tempfile.mkdtemp(prefix="swarmctl-bench-"))
+    results = []
+    print("swarm benchmark (shared 2-core host: indicative numbers)", flush=True)
+    print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'jit p50/p99 ms':>15} "
+          f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
+          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8}", flush=True)
+    for n in sizes:
+        rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
+        for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
+            res = bench_one(n, r, args.hold, base)
+            results.append(res)
+            print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
+                  f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
+                  f"{res['jitter_ms'][0]:>7.2f}/{res['jitter_ms'][1]:<7.2f} "
+                  f"{res['cpu_agent_pct']:>10} {res['rss_agent_mb']:>8} {res['cpu_sim_pct']:>5} "
+                  f"{res['cpu_gcs_pct']:>5} {res['states_per_s']:>8} {res['delivered_per_s']:>8} "
+                  f"{res['startup_alive_s']!s:>6} {res['startup_airborne_s']!s:>6} "
+                  f"{res['shape_error']:>8.4f}  exit {res['exit']}", flush=True)
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+    if not args.keep:
+        shutil.rmtree(base, ignore_errors=True)
+    else:
+        print(f"run directories kept in {base}")
+    return 0 if all(r["exit"] == 0 for r in results) else 1
