@@ -52,8 +52,8 @@ def generic_formation(n: int, seed: int, path: Path) -> Path:
     for i in range(n):
         for j in np.argsort(d[i])[1:7]:
             edges.add((min(i, int(j)) + 1, max(i, int(j)) + 1))
-    path.write_text(json.dumps({
-        "name": f"generic{n}",
+    path.write_text(json.dumps({  # JSON is YAML: a formation file (docs/formation.md)
+        "name": f"generic{n}", "dimension": 2,
         "reference": [[round(float(x), 4), round(float(y), 4)] for x, y in pts],
         "edges": sorted([list(e) for e in edges]),
     }))
@@ -120,7 +120,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path) -> dict:
     if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
         formation = ROOT / "configs" / "paper8.yaml"
     else:
-        formation = generic_formation(n, seed=n, path=workdir / f"generic{n}.json")
+        formation = generic_formation(n, seed=n, path=workdir / f"generic{n}.yaml")
     cfg = _swarm_file(workdir, n, formation, rate)
     run_dir = workdir / f"run{n}"
     t_design = time.monotonic()
