@@ -583,6 +583,10 @@ class AgentRuntime:
         if self.speed_clips or self.fence_clips:
             notes.append(f"{CLIPPING_NOTE} (speed {self.speed_clips}, fence "
                          f"{self.fence_clips} clipped ticks)")
+        if self.phase in (Phase.FLYING, Phase.HOLD) and self.vehicle is not None and \
+                self.vehicle.heartbeat_age() > 3.0:
+            notes.append(f"vehicle link lost ({self.vehicle.heartbeat_age():.0f} s without "
+                         "heartbeat)")
         if self.stale_now:
             notes.append(f"hold: neighbour(s) {list(self.stale_now)} stale > "
                          f"{self.s.stale_after:g} s")
@@ -615,6 +619,7 @@ class AgentRuntime:
         self.log(f"flying: period {P:g} s, mode {self.schedule.active.name!r}")
         k = tick_index(time.time(), P)
         last_stale: tuple[int, ...] = ()
+        last_own_stale = False
         while True:
             t_k = k * P
             delay = t_k - time.time()
@@ -663,6 +668,11 @@ class AgentRuntime:
             sample_times = [None if sl is None else sl[0].t for sl in snapshot]
             stale = stale_neighbours(ns.ids, sample_times, now, s.stale_after)
             own_stale = own is None or now - v.position_time > s.stale_after
+            if own_stale != last_own_stale:
+                last_own_stale = own_stale
+                self.log(f"tick {k}: own telemetry older than {s.stale_after:g} s (vehicle link "
+                         f"lost? heartbeat age {v.heartbeat_age():.1f} s): hold" if own_stale
+                         else f"tick {k}: own telemetry fresh again")
             hold = bool(stale) or own_stale or self.hold_override or mode.command == Command.HOLD
             if stale != last_stale:
                 self.log(f"tick {k}: stale neighbours {list(stale)}" if stale else
