@@ -92,6 +92,9 @@ def bad_inputs(run_dir: Path) -> dict:
         r = subprocess.run([PY, "-m", "swarmctl", "mode", name, *extra, "--run", str(run_dir)],
                            capture_output=True, text=True, timeout=60)
         out[name] = (r.returncode, r.stderr)
+    r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
+                       capture_output=True, text=True, timeout=60)
+    out["status"] = (r.returncode, r.stdout + r.stderr)
     from swarmctl.bus.keys import SwarmKeys
     from swarmctl.bus.session import BusConfig, open_session
 
@@ -291,3 +294,14 @@ def test_6_wrong_config_is_refused_before_anything_starts(tmp_path):
     assert not (tmp_path / "r").exists()
     after = {p.pid for p in psutil.Process(os.getpid()).children(recursive=True)}
     assert after <= before
+
+
+def test_status_table_while_flying(flight):
+    code, text = flight["bad"]["status"]
+    assert code == 0, text
+    lines = text.splitlines()
+    assert "swarm e2e8: phase consensus" in lines[0] and "alive 8/8" in lines[0]
+    assert "shape error 0.0" in lines[0]
+    rows = [ln.split() for ln in lines[2:] if ln.strip() and ln.split()[0].isdigit()]
+    assert [int(r[0]) for r in rows] == list(range(1, 9))
+    assert all(r[1] in ("FLYING", "HOLD") for r in rows)

@@ -1,0 +1,137 @@
+"""The ground station's logic without a bus: requests, refusals, mission actions, loss detection.
+Bus callbacks are fed fake samples/queries carrying real encoded payloads."""
+
+from __future__ import annotations
+
+import json
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from swarmctl.bus.codec import (
+    AgentState,
+    AgentStatus,
+    Command,
+    Phase,
+    Request,
+    RequestKind,
+    decode_reply,
+    encode,
+)
+from swarmctl.config.swarm import parse_mission, parse_swarm
+from swarmctl.gcs import GcsOptions, GroundStation
+from swarmctl.runrecord import read_events
+from tests.unit.test_gcs_modes import DESIGN
+
+MISSION = {"on_agent_lost": "land", "phases": [
+    {"action": "takeoff"}, {"mode": "form", "until": {"converged": 0.05}},
+    {"mode": "consensus", "params": {"rate": 0.1}, "until": {"elapsed": 5}}, {"action": "land"}]}
+
+
+class FakeQuery:
+    def __init__(self, payload: bytes) -> None:
+        self.payload = payload
+        self.replies: list = []
+
+    def reply(self, key, payload) -> None:
+        self.replies.append(decode_reply(payload))
+
+
+@pytest.fixture
+def gcs(tmp_path):
+    (tmp_path / "f.yaml").write_text("name: f\n")
+    cfg = parse_swarm({"name": "t", "formation": "f.yaml", "kappa": 1.0,
+                       "control": {"rate_hz": 50, "activation_margin": 0.3}},
+                      str(tmp_path / "s.yaml"))
+    g = GroundStation(cfg, DESIGN, parse_mission(MISSION, "m.yaml"),
+                      GcsOptions(run_dir=tmp_path / "run", lost_after=1.0))
+    yield g
+    g.recorder.close()
+
+
+def ask(g, kind, name="", **params):
+    q = FakeQuery(encode(Request(7, time.time(), kind, name, tuple(params.items()))))
+    g._on_request(q)
+    [r] = q.replies
+    return r
+
+
+def test_unknown_mode_is_refused_and_the_mode_kept(gcs):
+    before = gcs.mode
+    r = ask(gcs, RequestKind.MODE, "warp")
+    assert not r.ok and "unknown mode 'warp'" in r.message and r.seq == 7
+    assert gcs.mode == before and r.mode == before
+    r = ask(gcs, RequestKind.MODE, "escort", agent=42.0)
+    assert not r.ok and "42" in r.message and gcs.mode == before
+    refused = read_events(gcs.options.run_dir, "refused")
+    assert [e["name"] for e in refused] == ["warp", "escort"]
+
+
+def test_accepted_mode_gets_new_seq_and_an_aligned_future_tick(gcs):
+    t = time.time()
+    r = ask(gcs, RequestKind.MODE, "consensus", rate=0.2)
+    assert r.ok and r.mode.seq == 1 and r.mode.name == "consensus"
+    assert r.mode.command == Command.FLY
+    assert r.mode.activate_at >= t + 0.3 - 0.001
+    assert abs(r.mode.activate_at / 0.02 - round(r.mode.activate_at / 0.02)) < 0.01
+    assert r.mode.T[0][0] == pytest.approx(-0.2)
+    assert gcs.manual  # an operator's mode stops the mission from advancing
+    assert ask(gcs, RequestKind.GET_MODE).message == "consensus"
+    summary = json.loads(ask(gcs, RequestKind.PING).message)
+    assert summary["mode"] == "consensus" and summary["expected"] == 8
+
+
+def test_garbage_request_gets_a_refusal_not_a_crash(gcs):
+    q = FakeQuery(b"junk")
+    gcs._on_request(q)
+    assert not q.replies[0].ok and "bad request" in q.replies[0].message
+    assert gcs.drops.total == 1
+
+
+def test_land_request_publishes_land(gcs):
+    r = ask(gcs, RequestKind.LAND)
+    assert r.ok and gcs.mode.command == Command.LAND and gcs.landing
+
+
+def _status(i, phase=Phase.FLYING, stale=()):
+    return AgentStatus(i, 1, time.time(), phase, 0, 10, 0, 0, 0, 0, 0, 0.001, 0.002, stale)
+
+
+def _feed(g, i, phase=Phase.FLYING, pos=None, stale=()):
+    key = g.keys.status(i)
+    g._on_status(SimpleNamespace(payload=encode(_status(i, phase, stale)), key_expr=key))
+    p = pos if pos is not None else (DESIGN["reference"][i - 1][0] * 4,
+                                     DESIGN["reference"][i - 1][1] * 4, 3.0)
+    st = AgentState(i, 1, time.time(), p, (0.0, 0.0, 0.0), 1)
+    g._on_state(SimpleNamespace(payload=encode(st), key_expr=g.keys.state(i)))
+    g.agents[i].alive = g.agents[i].seen_alive = True
+
+
+def test_mission_runs_on_observations_and_a_lost_agent_lands_everyone(gcs):
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    assert gcs.tick()
+    assert gcs.runner.phase.name == "form"  # all airborne ended the take-off
+    assert gcs.tick() and gcs.runner.phase.name == "consensus"  # the shape is exact: converged
+    assert gcs.mode.name == "consensus" and gcs.mode.command == Command.FLY
+    gcs.agents[3].alive = False  # liveliness token gone
+    _feed(gcs, 2, stale=(3,))
+    assert gcs.tick()
+    assert gcs.mode.command == Command.LAND and gcs.landing
+    kinds = [e["kind"] for e in read_events(gcs.options.run_dir)]
+    assert "lost" in kinds and "stale" in kinds
+    [lost] = read_events(gcs.options.run_dir, "lost")
+    assert lost["agent"] == 3 and "liveliness" in lost["reason"]
+    for i in (1, 2, 4, 5, 6, 7, 8):
+        _feed(gcs, i, phase=Phase.LANDED)
+    assert not gcs.tick()  # everyone down (or lost): the GCS is done
+    assert gcs.final_reason == "landed"
+
+
+def test_mismatched_state_key_is_dropped(gcs):
+    st = AgentState(2, 1, time.time(), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
+    gcs._on_state(SimpleNamespace(payload=encode(st), key_expr=gcs.keys.state(5)))
+    gcs._on_state(SimpleNamespace(payload=b"xx", key_expr=gcs.keys.state(5)))
+    assert gcs.agents[2].state is None and gcs.drops.total == 2
