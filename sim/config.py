@@ -90,6 +90,7 @@ VEHICLE_KEYS = {"sysid", "home", "yaw", "ports", "faults", "rates"}
 FAULT_KEYS = set(Faults.__dataclass_fields__)
 PORT_KEYS = {"client", "gcs", "local", "gcs_local"}
 
+MAX_VEHICLES = 1000
 DEFAULTS: dict[str, Any] = {"flavour": "ardupilot", "spacing": 3.0, "base_port": 14540,
                             "gcs_port": 14550, "local_base": 14580, "gcs_local_base": 18570,
                             "control_port": 0, "tick_rate": 100.0, "truth_rate": 20.0,
@@ -250,7 +251,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
     where: dict[int, str] = {}
     count = None
     if isinstance(entries, int) and not isinstance(entries, bool):
-        count = int(w.number(entries, "vehicles", 1, 255, integer=True))
+        count = int(w.number(entries, "vehicles", 1, MAX_VEHICLES, integer=True))
     elif isinstance(entries, list):
         for k, entry in enumerate(entries):
             path = f"vehicles[{k}]"
@@ -266,7 +267,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
         raise w.fail("vehicles", f"expected a count or a list, got {entries!r}",
                      "write `vehicles: 4` or a list of vehicle entries")
     if "vehicles" in overrides:
-        n = int(w.number(overrides["vehicles"], "--vehicles", 1, 255, integer=True))
+        n = int(w.number(overrides["vehicles"], "--vehicles", 1, MAX_VEHICLES, integer=True))
         too_high = [s for s in listed if s > n]
         if too_high:
             raise SimError(f"{source}: vehicles lists sysid {too_high[0]} but --vehicles is {n}; "
@@ -282,21 +283,27 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
                            f"(vehicles are 1..{count}); name an existing sysid")
     fault_override = overrides.get("faults", {})
     vehicles = []
-    for sysid in range(1, count + 1):
-        entry = listed.get(sysid, {})
+    for index in range(1, count + 1):
+        # MAVLink system ids are 8 bits: past 255 vehicles (benchmarks) sysids repeat, each
+        # vehicle still has its own sockets; ports and default homes follow the index
+        sysid = (index - 1) % 255 + 1
+        entry = listed.get(index, {})
         path = where.get(sysid, f"vehicles[sysid={sysid}]")
         if "home" in entry:
             home = _home(w, entry["home"], f"{path}.home", origin)
         else:
-            home = (spacing * (sysid - 1), 0.0, 0.0)
+            home = (spacing * (index - 1), 0.0, 0.0)
         yaw = w.number(entry.get("yaw", 0.0), f"{path}.yaw", -360, 360)
         pdata = w.keys(entry.get("ports", {}) or {}, PORT_KEYS, f"{path}.ports")
 
-        def derived(base: int, key: str, sysid: int = sysid, pdata: dict = pdata,
+        def derived(base: int, key: str, index: int = index, pdata: dict = pdata,
                     path: str = path) -> int:
             if key in pdata:
                 return w.port(pdata[key], f"{path}.ports.{key}")
-            return base + sysid if base else 0
+            if base and base + index > 65535:
+                raise w.fail(f"{path}.ports.{key}", f"{base} + {index} is past port 65535",
+                             "lower the base port or the number of vehicles")
+            return base + index if base else 0
 
         ports = Ports(client=derived(base_port, "client"),
                       gcs=w.port(pdata.get("gcs", gcs_port), f"{path}.ports.gcs"),
@@ -308,7 +315,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
         faults = _faults(w, entry.get("faults"), f"{path}.faults", default_faults)
         if fault_override:
             faults = _faults(w, fault_override, "command-line faults", faults)
-        if sysid in die:
+        if sysid in die and index <= 255:
             faults = replace(faults, die_at=float(die[sysid]))
         rates = {**default_rates, **_rates(w, entry.get("rates"), f"{path}.rates")}
         vehicles.append(VehicleConfig(sysid, home, yaw, ports, faults, rates))

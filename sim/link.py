@@ -80,6 +80,16 @@ class Endpoint:
         self.local_port = self.sock.getsockname()[1]
         self.parser = mav.MAVLink(None)
         self.parser.robust_parsing = True
+        self.sendto = self.sock.sendto
+        self._update_fast()
+
+    def _update_fast(self) -> None:
+        """The fast path (one sendto, nothing else) holds when no fault, log or extra peer."""
+        self.fast = self.alive and not self.faulty and self.tlog is None and len(self.peers) == 1
+
+    def set_alive(self, alive: bool) -> None:
+        self.alive = alive
+        self._update_fast()
 
     # -- sending ---------------------------------------------------------------------------
     def send(self, frame: bytes) -> None:
@@ -151,6 +161,7 @@ class Endpoint:
                 if len(self.peers) >= MAX_PEERS:
                     self.peers.pop(1)
                 self.peers.append(addr)
+                self._update_fast()
             if self.tlog is not None:
                 self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
             handle(msg, self)

@@ -47,14 +47,17 @@ class Records:
 
     def truth(self, sysids, fleet, modes: list[str], landed_state, alive) -> None:
         unix, rel = self._stamp()
-        p, v = fleet.pos, fleet.gvel
-        yaw = np.degrees(fleet.yaw)
-        w = self._writers["truth"]
-        armed = fleet.armed
-        for k, sysid in enumerate(sysids):
-            w.writerow((unix, rel, sysid, f"{p[k, 0]:.3f}", f"{p[k, 1]:.3f}", f"{p[k, 2]:.3f}",
-                        f"{v[k, 0]:.3f}", f"{v[k, 1]:.3f}", f"{v[k, 2]:.3f}", f"{yaw[k]:.1f}",
-                        int(armed[k]), modes[k], int(landed_state[k]), int(alive[k])))
+        # Python floats format far faster than numpy scalars: convert whole columns first
+        cols = [np.round(fleet.pos, 3).tolist(), np.round(fleet.gvel, 3).tolist(),
+                np.round(np.degrees(fleet.yaw), 1).tolist(), fleet.armed.astype(int).tolist(),
+                landed_state.astype(int).tolist(), alive.astype(int).tolist(),
+                [int(x) for x in sysids]]
+        pos, vel, yaw, armed, landed, live, ids = cols
+        f = self._files["truth"]
+        f.write("".join(
+            f"{unix},{rel},{ids[k]},{pos[k][0]},{pos[k][1]},{pos[k][2]},{vel[k][0]},{vel[k][1]},"
+            f"{vel[k][2]},{yaw[k]},{armed[k]},{modes[k]},{landed[k]},{live[k]}\r\n"
+            for k in range(len(ids))))
 
     def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
         unix, rel = self._stamp()

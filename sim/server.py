@@ -78,6 +78,10 @@ class Emulator:
         self.default_interval = self.interval.copy()
         self.next_due = np.where(np.isinf(self.interval), np.inf, self.start_mono)
         self.sent_by_stream = np.zeros((2, m), np.int64)
+        # where the time goes (seconds of perf_counter), reported by the `status` command
+        self.prof = dict.fromkeys(("idle", "receive", "physics", "autopilot", "telemetry",
+                                   "send", "truth"), 0.0)
+        self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0}
 
     # -- start-up ---------------------------------------------------------------------------
     def bind(self) -> None:
@@ -155,28 +159,41 @@ class Emulator:
         end = next_tick + duration if duration else math.inf
         die_at = [(self.start_mono + v.faults.die_at, row)
                   for row, v in enumerate(self.cfg.vehicles) if v.faults.die_at is not None]
+        prof = self.prof
+        clock = time.perf_counter
         while not self.stopping:
             now = time.monotonic()
             wake = next_tick
             nd = self.delays.next_due()
             if nd is not None and nd < wake:
                 wake = nd
-            for key, _ in self.selector.select(max(0.0, wake - now)):
+            t0 = clock()
+            ready = self.selector.select(max(0.0, wake - now))
+            t1 = clock()
+            prof["idle"] += t1 - t0
+            for key, _ in ready:
                 if key.data is None:
                     self._control()
                 else:
                     key.data.receive(self._dispatch)
             now = time.monotonic()
             self.delays.run_due(now)
+            t2 = clock()
+            prof["receive"] += t2 - t1
             if now < next_tick:
                 continue
             behind = int((now - next_tick) / dt)
             if behind > 10:  # overloaded: skip ahead rather than spiral
+                self.stats["skipped_steps"] += behind
                 next_tick = now
                 behind = 0
             for _ in range(behind + 1):
                 self.fleet.step(dt)
                 next_tick += dt
+                self.stats["steps"] += 1
+            self.stats["ticks"] += 1
+            t3 = clock()
+            prof["physics"] += t3 - t2
             if now >= next_checks:
                 next_checks = now + 0.05
                 for vehicle in self.vehicles:
@@ -185,10 +202,15 @@ class Emulator:
                 for t, row in die_at:
                     if now >= t and self.alive[row]:
                         self.kill(row, "die_at")
+            t4 = clock()
+            prof["autopilot"] += t4 - t3
             self._telemetry(now)
+            t5 = clock()
+            prof["telemetry"] += t5 - t4
             if now >= next_truth:
                 next_truth = max(next_truth + truth_dt, now)
                 self._truth()
+                prof["truth"] += clock() - t5
             if now >= next_flush:
                 next_flush = now + 1.0
                 self.records.flush()
@@ -221,10 +243,19 @@ class Emulator:
         payload = self.reporter.build(k, idx, boot_ms)
         frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link])
         self.seq[idx, link] += 1
+        t0 = time.perf_counter()
         for row, frame in zip(idx.tolist(), frames, strict=True):
             ep = eps[row]
-            if ep is not None:
+            if ep is None:
+                continue
+            if ep.fast:
+                try:
+                    ep.sendto(frame, ep.remote)
+                except OSError:
+                    pass  # UDP may drop (ECONNREFUSED, full buffer): so do we
+            else:
                 ep.send(frame)
+        self.prof["send"] += time.perf_counter() - t0
         self.sent_by_stream[link, k] += len(frames)
 
     # -- services the autopilots use ----------------------------------------------------------
@@ -302,7 +333,7 @@ class Emulator:
         for link in (0, 1):
             ep = self.endpoints[link][row]
             if ep is not None:
-                ep.alive = False
+                ep.set_alive(False)
         self.event(int(self.sysids[row]), "killed", why)
 
     def revive(self, row: int, why: str) -> None:
@@ -311,7 +342,7 @@ class Emulator:
         for link in (0, 1):
             ep = self.endpoints[link][row]
             if ep is not None:
-                ep.alive = True
+                ep.set_alive(True)
         self.next_due[row] = time.monotonic()
         self.event(int(self.sysids[row]), "revived", why)
 
@@ -334,7 +365,7 @@ class Emulator:
                 pass
 
     def control_command(self, line: str) -> dict:
-        """`kill SYSID`, `revive SYSID`, `status`, `stop` -> a JSON-able reply."""
+        """`kill SYSID`, `revive SYSID`, `status`, `stats`, `stop` -> a JSON-able reply."""
         words = line.split()
         if not words:
             return {"ok": False, "error": "empty command; use kill/revive SYSID, status or stop"}
@@ -351,6 +382,13 @@ class Emulator:
                  "landed": v.landed, "setpoints_applied": v.setpoints_applied,
                  "setpoints_ignored": v.setpoints_ignored,
                  "foreign_ignored": int(self.foreign[v.i])} for v in self.vehicles]}
+        if verb == "stats":
+            return {"ok": True, "uptime": time.monotonic() - self.start_mono,
+                    "tick_rate": self.cfg.tick_rate, **self.stats,
+                    "seconds": {k: round(v, 4) for k, v in self.prof.items()},
+                    "sent": {s.name: [int(self.sent_by_stream[0, k]),
+                                      int(self.sent_by_stream[1, k])]
+                             for k, s in enumerate(STREAMS)}}
         if verb == "stop":
             self.stopping = True
             return {"ok": True}

@@ -1,0 +1,176 @@
+"""`swarmctl bench sim`: how many vehicles one emulator process sustains in real time on one core.
+
+For each N the emulator runs as a child process pinned to one CPU with default telemetry rates
+(LOCAL_POSITION_NED 50 Hz on the offboard link, see sim/telemetry.py) plus a GCS link; this
+process (pinned to another CPU where there is one) binds every client port and counts the frames
+that arrive. Printed per N: the emulator's CPU % of one core, the achieved LOCAL_POSITION_NED rate
+per vehicle (mean and the slowest vehicle), all frames/s received, physics steps achieved vs the
+tick rate, and where the emulator's time goes (from its `stats` control command).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import selectors
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+LPN_ID = 32
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicles", default="10,100,200,500",
+                        help="comma-separated fleet sizes (default 10,100,200,500)")
+    parser.add_argument("--seconds", type=float, default=8.0, help="measurement window per N")
+    parser.add_argument("--warmup", type=float, default=2.0, help="seconds before measuring")
+    parser.add_argument("--cpu", type=int, default=0, help="core the emulator is pinned to")
+
+
+def _bind_block(n: int) -> tuple[int, list[socket.socket]]:
+    """n consecutive free UDP ports base+1..base+n, bound here (the clients' side)."""
+    for base in range(30000, 60000 - n, 997):
+        socks = []
+        try:
+            for i in range(1, n + 1):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+                s.setblocking(False)
+            return base, socks
+        except OSError:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no block of {n} free UDP ports")
+
+
+def _control(address: str, command: str) -> dict:
+    from sim.testing import control
+
+    return control(address, command)
+
+
+def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
+    import psutil
+
+    from sim.testing import read_ready
+
+    base, socks = _bind_block(n)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setblocking(False)
+    gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    run_dir = tempfile.mkdtemp(prefix=f"sim-bench-{n}-")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim", "-n", str(n), "--base-port", str(base), "--local-base", "0",
+         "--gcs-local-base", "0", "--gcs-port", str(gcs.getsockname()[1]), "--run-dir", run_dir],
+        stdout=subprocess.PIPE, stderr=open(Path(run_dir) / "stderr.txt", "w"), text=True,
+        start_new_session=True)
+    try:
+        try:
+            info = read_ready(proc, timeout=60)
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc}{(Path(run_dir) / 'stderr.txt').read_text()}") from None
+        ps = psutil.Process(proc.pid)
+        try:
+            ps.cpu_affinity([cpu])
+            if len(os.sched_getaffinity(0)) > 1:
+                others = [c for c in os.sched_getaffinity(0) if c != cpu]
+                os.sched_setaffinity(0, others[:1])
+        except (AttributeError, OSError, psutil.Error):
+            pass
+        sel = selectors.DefaultSelector()
+        for k, s in enumerate(socks):
+            sel.register(s, selectors.EVENT_READ, k)
+        sel.register(gcs, selectors.EVENT_READ, -1)
+        lpn = [0] * n
+        frames = 0
+        gcs_frames = 0
+        counting = False
+        t_start = time.monotonic()
+        t_measure = t_start + warmup
+        t_end = t_measure + seconds
+        cpu0 = stats0 = None
+        while True:
+            now = time.monotonic()
+            if not counting and now >= t_measure:
+                counting = True
+                cpu0 = ps.cpu_times()
+                stats0 = _control(info["control"], "stats")
+                lpn = [0] * n
+                frames = gcs_frames = 0
+                t0 = time.monotonic()
+            if now >= t_end:
+                break
+            for key, _ in sel.select(0.05):
+                s, k = key.fileobj, key.data
+                while True:
+                    try:
+                        data = s.recv(2048)
+                    except BlockingIOError:
+                        break
+                    if k < 0:
+                        gcs_frames += 1
+                        continue
+                    frames += 1
+                    if len(data) > 9 and data[0] == 0xFD and data[7] == LPN_ID and not data[8]:
+                        lpn[k] += 1
+        elapsed = time.monotonic() - t0
+        cpu1 = ps.cpu_times()
+        stats1 = _control(info["control"], "stats")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        for s in [*socks, gcs]:
+            s.close()
+        shutil.rmtree(run_dir, ignore_errors=True)
+    busy = (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)
+    secs = {k: stats1["seconds"][k] - stats0["seconds"][k] for k in stats1["seconds"]}
+    steps = stats1["steps"] - stats0["steps"]
+    rates = sorted(c / elapsed for c in lpn)
+    return {"n": n, "cpu_percent": 100.0 * busy / elapsed, "lpn_mean": sum(rates) / n,
+            "lpn_min": rates[0], "offboard_fps": frames / elapsed, "gcs_fps": gcs_frames / elapsed,
+            "steps_per_s": steps / elapsed, "tick_rate": stats1["tick_rate"],
+            "share": {k: 100.0 * v / elapsed for k, v in secs.items()}}
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = [int(x) for x in str(args.vehicles).split(",") if x]
+    print(f"sim bench: {os.cpu_count()} CPUs (shared machine: numbers are noisy); emulator "
+          f"pinned to CPU {args.cpu}; default rates (LOCAL_POSITION_NED 50 Hz offboard + GCS link)")
+    print(f"{'N':>5} {'CPU%':>6} {'LPN Hz mean':>11} {'LPN Hz min':>10} {'offboard f/s':>12} "
+          f"{'gcs f/s':>8} {'steps/s':>8}  time split (% of wall: telemetry[send] recv "
+          "physics autopilot truth idle)")
+    results = []
+    for n in sizes:
+        r = measure(n, args.seconds, args.warmup, args.cpu)
+        results.append(r)
+        s = r["share"]
+        print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_mean']:>11.1f} {r['lpn_min']:>10.1f} "
+              f"{r['offboard_fps']:>12.0f} {r['gcs_fps']:>8.0f} {r['steps_per_s']:>8.1f}  "
+              f"{s['telemetry']:.0f}[{s['send']:.0f}] {s['receive']:.0f} {s['physics']:.0f} "
+              f"{s['autopilot']:.0f} {s['truth']:.0f} {s['idle']:.0f}", flush=True)
+    ok = [r["n"] for r in results if r["lpn_min"] >= 45.0 and r["cpu_percent"] < 95]
+    bad = [r for r in results if r["n"] not in ok]
+    if ok:
+        print(f"real time (every vehicle >= 45 Hz LOCAL_POSITION_NED, CPU < 95 %) up to N = "
+              f"{max(ok)}")
+    if bad:
+        r = bad[0]
+        top = max(("telemetry", "receive", "physics", "autopilot", "truth"),
+                  key=lambda k: r["share"][k])
+        print(f"saturates at N = {r['n']}: CPU {r['cpu_percent']:.0f} %, slowest vehicle "
+              f"{r['lpn_min']:.1f} Hz; the biggest share is {top} "
+              f"({r['share'][top]:.0f} % of wall, of which sendto {r['share']['send']:.0f} %)")
+    Path(tempfile.gettempdir(), "sim-bench.json").write_text(json.dumps(results, indent=1))
+    return 0
