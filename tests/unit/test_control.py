@@ -53,13 +53,16 @@ def _real_design_rows():
         from swarmctl.formation.design import design_formation
     except ImportError:
         return None
+    import json
     import pathlib
 
-    path = pathlib.Path(__file__).parents[2] / "configs" / "paper8.yaml"
-    if not path.exists():
+    root = pathlib.Path(__file__).parents[2] / "configs"
+    path = next((p for p in (root / "paper8.yaml", root / "demo8.yaml") if p.exists()), None)
+    if path is None:
         return None
-    d = design_formation(load_formation(path))
-    return [d.agent_row(i) for i in range(1, d.n + 1)], float(d.h), d.reference
+    doc = design_formation(load_formation(path)).to_json()  # the docs/design-json.md document
+    doc = json.loads(doc) if isinstance(doc, str) else doc
+    return doc["agents"], float(doc["gain"]["h"]), doc["reference"]
 
 
 CASES = [("square", SQUARE, SQUARE_EDGES, SQUARE_W, None)] + [
@@ -241,3 +244,11 @@ def test_row_round_trip() -> None:
     row = design_rows(SQUARE, SQUARE_EDGES, SQUARE_W)[2]
     r = AgentRow.from_dict(row, 2)
     assert AgentRow.from_dict(r.to_dict(), 2) == r and r.dimension == 2
+
+
+def test_3d_uses_the_law_for_vz_and_2d_ignores_z_differences() -> None:
+    lim = Limits(max_speed=100.0, altitude=5.0, altitude_gain=0.5)
+    out3 = command((0.0, 0.0, 5.0), [(1.0, 2.0, 8.0)], (-1.0,), 3, lim, 0.05)
+    assert out3.v == pytest.approx((1.0, 2.0, 3.0))
+    out2 = command((0.0, 0.0, 5.0), [(1.0, 2.0, 8.0)], (-1.0,), 2, lim, 0.05)
+    assert out2.v == pytest.approx((1.0, 2.0, 0.0))  # layer held: vz from the altitude loop

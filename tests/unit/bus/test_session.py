@@ -75,3 +75,27 @@ def test_bus_config_round_trip_and_default_listen() -> None:
     assert cfg.listen_endpoints == ("tcp/127.0.0.1:0",)
     assert BusConfig.from_dict(cfg.to_dict()) == BusConfig(
         "peer", ("tcp/127.0.0.1:1",), ("tcp/127.0.0.1:0",))
+
+
+def test_router_and_clients_deliver_and_gcs_presence() -> None:
+    from swarmctl.bus.presence import gcs_alive
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    keys = SwarmKeys("unit")
+    client = BusConfig(mode="client", connect=(ep,))
+    with open_session(BusConfig(mode="router", listen=(ep,))), open_session(client) as gcs, \
+            open_session(client) as agent:
+        assert client.listen_endpoints == ()
+        assert not gcs_alive(agent, keys, timeout=0.3)
+        token = declare_alive(gcs, keys.alive_gcs)
+        ns = subscribe_neighbours(agent, keys, [3])
+        try:
+            deadline = time.monotonic() + 10
+            while ns.slots[0] is None and time.monotonic() < deadline:
+                gcs.put(keys.state(3), encode(AgentState(3, 1, time.time(), (0, 0, 1), (0, 0, 0))))
+                time.sleep(0.05)
+            assert ns.slots[0] is not None
+            assert gcs_alive(agent, keys, timeout=2.0)
+        finally:
+            ns.close()
+            token.undeclare()
