@@ -226,7 +226,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
         if key in overrides:
             top[key] = overrides[key]
     flavour = top["flavour"]
-    if flavour not in FLAVOURS:
+    if not isinstance(flavour, str) or flavour not in FLAVOURS:
         raise w.fail("flavour", f"unknown flavour {flavour!r}", f"use one of {sorted(FLAVOURS)}")
     origin_data = w.keys(data.get("origin", {}) or {}, {"lat", "lon", "alt"}, "origin")
     if "origin" in overrides:

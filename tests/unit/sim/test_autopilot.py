@@ -1,0 +1,112 @@
+"""Autopilot behaviour without sockets: refusal codes, modes, timeouts, per flavour."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sim.autopilot import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    TEMP_REJECTED,
+    UNSUPPORTED,
+    AutopilotState,
+    Vehicle,
+)
+from sim.flavours import FLAVOURS
+from sim.geo import Origin
+from sim.physics import POS, VEL, Fleet
+
+
+class FakeIO:
+    def __init__(self):
+        self.events = []
+        self.setpoints = []
+
+    def event(self, sysid, event, detail):
+        self.events.append(event)
+
+    def setpoint(self, sysid, msg, applied, detail):
+        self.setpoints.append((applied, detail))
+
+    def heartbeat_now(self, row):
+        pass
+
+
+def vehicle(flavour="ardupilot"):
+    f = FLAVOURS[flavour]
+    fleet = Fleet(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
+    state = AutopilotState(1, f.autopilot)
+    return Vehicle(0, 1, f, fleet, state, Origin(), FakeIO(), {}), fleet
+
+
+def sp(mask=3527, frame=1, vx=1.0):
+    return SimpleNamespace(type_mask=mask, coordinate_frame=frame, x=0, y=0, z=0, vx=vx, vy=0,
+                           vz=0, yaw=0, yaw_rate=0)
+
+
+def cmd(v, command, *params):
+    p = tuple(params) + (0.0,) * (7 - len(params))
+    return v.command(command, p, None)[0]
+
+
+def test_ardupilot_refusals_match_copter():
+    v, fleet = vehicle()
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5) == FAILED            # disarmed
+    assert cmd(v, 176, 1, 9) == ACCEPTED                         # LAND
+    assert cmd(v, 400, 1) == FAILED                              # LAND is not armable
+    assert cmd(v, 176, 1, 4) == ACCEPTED
+    assert cmd(v, 400, 1) == ACCEPTED
+    assert cmd(v, 400, 7) == DENIED
+    assert cmd(v, 176, 1, 42) == DENIED
+    assert cmd(v, 31337) == UNSUPPORTED
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, float("nan")) == DENIED
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5) == ACCEPTED
+    assert fleet.ctrl[0] == POS and fleet.p_sp[0, 2] == 5.0
+    assert v.state.base_mode[0] & 128 and v.state.custom_mode[0] == 4
+
+
+def test_setpoints_ignored_until_flying_then_timeout_stops():
+    v, fleet = vehicle()
+    v.on_setpoint(sp())
+    assert v.io.setpoints[-1] == (False, "mode STABILIZE is not GUIDED")
+    cmd(v, 176, 1, 4)
+    cmd(v, 400, 1)
+    v.on_setpoint(sp())
+    assert v.io.setpoints[-1][0] is False and "landed" in v.io.setpoints[-1][1]
+    fleet.landed[0] = False
+    fleet.pos[0, 2] = 5.0
+    v.on_setpoint(sp())
+    assert v.io.setpoints[-1] == (True, "velocity") and fleet.ctrl[0] == VEL
+    v.tick(time.monotonic() + 2.0)
+    assert fleet.ctrl[0] == VEL
+    v.tick(time.monotonic() + 3.5)
+    assert fleet.ctrl[0] == POS and "failsafe" in v.io.events
+
+
+def test_px4_offboard_needs_a_stream_and_falls_back_to_hold():
+    v, fleet = vehicle("px4")
+    assert cmd(v, 22) == TEMP_REJECTED                            # disarmed
+    assert cmd(v, 400, 1) == ACCEPTED
+    assert cmd(v, 176, 1, 6) == TEMP_REJECTED                     # no setpoints yet
+    v.on_setpoint(sp())
+    assert v.io.setpoints[-1][0] is False                         # stored, not applied
+    assert cmd(v, 176, 1, 6) == ACCEPTED
+    v.on_setpoint(sp())
+    assert v.io.setpoints[-1] == (True, "velocity")
+    assert not fleet.landed[0] or fleet.ctrl[0] == VEL            # PX4 may lift off from here
+    v.tick(time.monotonic() + 1.5)
+    assert v.mode.name == "AUTO.LOITER"
+
+
+def test_px4_takeoff_param7_is_amsl():
+    v, fleet = vehicle("px4")
+    cmd(v, 400, 1)
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 400.0) == DENIED         # below home (488 m)
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 498.0) == ACCEPTED
+    assert fleet.p_sp[0, 2] == pytest.approx(10.0)
+    assert v.mode.name == "AUTO.TAKEOFF"
