@@ -14,6 +14,8 @@ vehicles:
   scatter: {radius: 4.0, min_separation: 3.0, seed: 8, around_shape: true}
 control:
   rate_hz: 50
+  h: 6.0                        # the design recommends 14.6 (for aff2 at kappa 1); 6 keeps
+                                # h*lambda_max*lag well damped with the 0.3 s vehicle lag
   stale_after: 0.5
   status_hz: 2
   activation_margin: 0.3
