@@ -609,7 +609,6 @@ class AgentRuntime:
         v = self.vehicle
         ns = self.neighbours
         slots = ns.slots
-        n_nb = len(ns.ids)
         fresh_margin = P / 2
         csv_path = self.run_dir / f"agent-{s.id}.csv"
         csv = csv_path.open("w", buffering=1 << 16)
@@ -639,21 +638,8 @@ class AgentRuntime:
                 return
             own = v.position
             self._publish_state(t_k)
-            # wait (bounded) until every neighbour's state for this tick is in
-            deadline = t_k + fresh_margin
-            updated = ns.updated
-            while True:
-                updated.clear()
-                fresh = 0
-                for slot in slots:
-                    if slot is not None and slot[0].t >= t_k - fresh_margin:
-                        fresh += 1
-                if fresh == n_nb:
-                    break
-                remaining = deadline - time.time()
-                if remaining <= 0:
-                    break
-                updated.wait(remaining)
+            # wait (bounded: half a period) until every neighbour's state for this tick is in
+            ns.wait_fresh(t_k - fresh_margin, t_k + fresh_margin - time.time())
             if self.schedule.at_tick(t_k):
                 mode = self.schedule.active
                 self.coeffs = self._coefficients(mode)

@@ -30,7 +30,10 @@ class NeighbourStates:
         self.slots: list[tuple[AgentState, float, float] | None] = [None] * len(self.ids)
         self.received = [0] * len(self.ids)
         self.drops = DropCounter()
-        self.updated = threading.Event()
+        # set when every neighbour has a state with t >= need_t: the control loop sets need_t
+        # for its tick and sleeps on `complete`, so it wakes once per tick, not once per state
+        self.complete = threading.Event()
+        self.need_t = float("-inf")
         self._subscribers: list = []
 
     def offer(self, j: int, payload: object) -> None:
@@ -51,7 +54,23 @@ class NeighbourStates:
             return  # out of order: keep the newest
         self.slots[j] = (state, time.perf_counter(), time.time())
         self.received[j] += 1
-        self.updated.set()
+        if state.t >= self.need_t and self.all_fresh(self.need_t):
+            self.complete.set()
+
+    def all_fresh(self, t_min: float) -> bool:
+        """Whether every neighbour's newest state was sampled at or after t_min."""
+        for slot in self.slots:
+            if slot is None or slot[0].t < t_min:
+                return False
+        return True
+
+    def wait_fresh(self, t_min: float, timeout: float) -> bool:
+        """Wait (bounded) until every neighbour has a state sampled at or after t_min."""
+        self.need_t = t_min
+        self.complete.clear()
+        if self.all_fresh(t_min):
+            return True
+        return self.complete.wait(timeout) if timeout > 0 else False
 
     def subscribe(self, session, keys: SwarmKeys) -> NeighbourStates:
         for j, nid in enumerate(self.ids):

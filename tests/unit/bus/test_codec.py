@@ -127,4 +127,7 @@ def test_neighbour_store_counts_drops_and_keeps_the_newest() -> None:
     assert ns.slots[0] is None
     assert ns.slots[1][0].position == (1.0, 2.0, 3.0)
     assert ns.received == [0, 1]
-    assert ns.updated.is_set()
+    assert not ns.complete.is_set() and not ns.wait_fresh(10.0, 0.01)  # neighbour 2 missing
+    ns.offer(0, encode(AgentState(2, 3, 10.0, (0, 0, 0), (0, 0, 0))))
+    assert ns.complete.is_set() and ns.wait_fresh(10.0, 0.0)
+    assert not ns.wait_fresh(10.5, 0.01)  # nothing sampled at or after 10.5 yet
