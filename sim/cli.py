@@ -69,6 +69,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--die", type=_die, action="append", metavar="SYSID@T",
                         help="vehicle SYSID stops answering T s after start (repeatable)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--process-per-vehicle", action="store_true",
+                        help="run each vehicle in its own process (same ports and records)")
+    parser.add_argument("--only", type=int, metavar="SYSID",
+                        help="run just this vehicle of the layout (used by --process-per-vehicle)")
 
 
 def build_config(args: argparse.Namespace):
@@ -96,7 +100,12 @@ def build_config(args: argparse.Namespace):
         "origin": dict(zip(("lat", "lon", "alt"), args.origin, strict=True)) if args.origin
         else None,
     }
-    return build(data, overrides, source)
+    cfg = build(data, overrides, source)
+    if args.only is not None:
+        from sim.config import only
+
+        cfg = only(cfg, args.only)
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
@@ -107,6 +116,17 @@ def run(args: argparse.Namespace) -> int:
         run_dir = Path(args.run_dir)
     else:
         run_dir = Path("runs") / (time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-sim")
+    if args.process_per_vehicle:
+        from sim.multiprocess import Supervisor
+
+        supervisor = Supervisor(cfg, run_dir)
+        supervisor.start()
+        try:
+            supervisor.announce()
+            supervisor.run(args.duration)
+        finally:
+            supervisor.close()
+        return 0
     emulator = Emulator(cfg, run_dir)
     emulator.bind()
     emulator.install_signals()

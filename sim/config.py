@@ -358,3 +358,32 @@ def check_ports(cfg: SimConfig) -> None:
         if v.ports.gcs and (v.ports.gcs in bound or v.ports.gcs in clients):
             raise SimError(f"{cfg.source}: vehicle {v.sysid} ports.gcs = {v.ports.gcs} collides "
                            "with another port of the layout; pick a different --gcs-port")
+
+
+def to_dict(cfg: SimConfig) -> dict:
+    """The fully resolved config as a mapping that build() reads back to the same SimConfig."""
+    return {
+        "flavour": cfg.flavour,
+        "origin": {"lat": cfg.origin.lat, "lon": cfg.origin.lon, "alt": cfg.origin.alt},
+        "control_port": cfg.control_port, "tick_rate": cfg.tick_rate,
+        "truth_rate": cfg.truth_rate, "tlog": cfg.tlog, "params": dict(cfg.params),
+        "vehicles": [{
+            "sysid": v.sysid,
+            "home": dict(zip(("east", "north", "up"), v.home, strict=True)),
+            "yaw": v.yaw_deg,
+            "ports": {"client": v.ports.client, "gcs": v.ports.gcs, "local": v.ports.local,
+                      "gcs_local": v.ports.gcs_local},
+            "faults": {**{k: getattr(v.faults, k) for k in FAULT_KEYS if k != "wind"},
+                       "wind": list(v.faults.wind)},
+            "rates": dict(v.rates),
+        } for v in cfg.vehicles],
+    }
+
+
+def only(cfg: SimConfig, sysid: int) -> SimConfig:
+    """The same layout restricted to one vehicle (for one-vehicle-per-process runs)."""
+    keep = tuple(v for v in cfg.vehicles if v.sysid == sysid)
+    if not keep:
+        raise SimError(f"--only {sysid}: there is no vehicle with that sysid in {cfg.source}; "
+                       f"use one of {[v.sysid for v in cfg.vehicles]}")
+    return replace(cfg, vehicles=keep, control_port=0)

@@ -38,6 +38,9 @@ STREAMS = (
     Stream("ATTITUDE", mav.MAVLink_attitude_message, 20.0, 5.0),
     Stream("POSITION_TARGET_LOCAL_NED", mav.MAVLink_position_target_local_ned_message, 10.0, 1.0),
     Stream("HOME_POSITION", mav.MAVLink_home_position_message, 0.2, 0.2),
+    Stream("GPS_RAW_INT", mav.MAVLink_gps_raw_int_message, 1.0, 2.0),
+    Stream("VFR_HUD", mav.MAVLink_vfr_hud_message, 0.0, 4.0),
+    Stream("BATTERY_STATUS", mav.MAVLink_battery_status_message, 0.5, 0.5),
 )
 TELEMETRY = {s.name: s for s in STREAMS}
 BY_ID = {s.message_class.id: k for k, s in enumerate(STREAMS)}
@@ -120,6 +123,42 @@ class Reporter:
             p["vx"], p["vy"], p["vz"] = v[:, 1], v[:, 0], -v[:, 2]
             p["yaw"] = np.nan_to_num(np.angle(np.exp(1j * f.yaw_sp[idx])))
             p["yaw_rate"] = np.nan_to_num(f.yaw_rate_sp[idx])
+        elif name == "GPS_RAW_INT":
+            rel = self.local(idx)
+            absolute = rel + f.home[idx]
+            lat, lon, alt = self.origin.to_global(absolute[:, 0], absolute[:, 1], absolute[:, 2])
+            v = f.gvel[idx]
+            p["time_usec"] = boot_ms * 1000
+            p["lat"] = np.round(lat * 1e7)
+            p["lon"] = np.round(lon * 1e7)
+            p["alt"] = np.round(alt * 1000)
+            p["eph"], p["epv"] = 80, 120
+            p["vel"] = np.round(np.hypot(v[:, 0], v[:, 1]) * 100)
+            p["cog"] = np.round(np.degrees(np.arctan2(v[:, 0], v[:, 1])) * 100) % 36000
+            p["fix_type"] = 3  # 3D fix
+            p["satellites_visible"] = 14
+        elif name == "VFR_HUD":
+            v = f.gvel[idx]
+            p["groundspeed"] = np.hypot(v[:, 0], v[:, 1])
+            p["airspeed"] = p["groundspeed"]
+            p["alt"] = self.origin.alt + f.pos[idx, 2]
+            p["climb"] = v[:, 2]
+            p["heading"] = np.round(np.degrees(f.yaw[idx])).astype(int) % 360
+            p["throttle"] = np.where(f.armed[idx] & ~f.landed[idx], 50, 0)
+        elif name == "BATTERY_STATUS":
+            volts, amps, remaining = f.battery()
+            cells = np.full((idx.size, 10), 65535, np.uint16)
+            cells[:, 0] = np.round(volts[idx] * 1000)
+            p["voltages"] = cells
+            p["voltages_ext"] = 0
+            p["current_battery"] = np.round(amps[idx] * 100)
+            p["current_consumed"] = np.round(f.battery_used_mah[idx])
+            p["energy_consumed"] = -1
+            p["temperature"] = 32767
+            p["battery_function"] = 1
+            p["type"] = 1  # LiPo
+            p["battery_remaining"] = np.round(remaining[idx])
+            p["charge_state"] = 1
         elif name == "HOME_POSITION":
             h = f.home[idx]
             lat, lon, alt = self.origin.to_global(h[:, 0], h[:, 1], h[:, 2])

@@ -306,3 +306,16 @@ def test_tlog_is_readable_by_pymavlink(processes, tmp_path):
     while (msg := log.recv_match()) is not None:
         kinds.add(msg.get_type())
     assert {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
+
+
+def test_one_vehicle_per_process(processes, tmp_path):
+    proc, info = start(processes, tmp_path, n=2, extra=("--process-per-vehicle",))
+    assert len(info["processes"]) == 2 and [v["sysid"] for v in info["vehicles"]] == [1, 2]
+    c = Client(info["vehicles"][1]["url"], sysid=2)
+    assert c.command(400, 1) == ACCEPTED
+    assert control(info["control"], "kill 2")["alive"] is False
+    status = control(info["control"], "status")["vehicles"]
+    assert [s["alive"] for s in status] == [True, False] and status[1]["armed"]
+    time.sleep(0.5)
+    stop(proc)
+    assert truth(tmp_path / "run", 1) and truth(tmp_path / "run", 2)[-1]["alive"] == "0"
