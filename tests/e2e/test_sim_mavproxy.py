@@ -56,9 +56,9 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     send("arm throttle")
     wait_for("ARMED", 10)
     send("takeoff 3")
-    time.sleep(6)
+    time.sleep(4)
     send("velocity 1 0 0")    # 1 m/s north once: flies until GUID_TIMEOUT (3 s) stops it
-    time.sleep(5)
+    time.sleep(4.5)
     send("mode land")
     wait_for("LAND", 10)
     time.sleep(1)

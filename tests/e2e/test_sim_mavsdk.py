@@ -39,7 +39,7 @@ FLIGHT = textwrap.dedent("""
     print("armed", flush=True)
     action.takeoff()
     print("takeoff", flush=True)
-    time.sleep(6.0)
+    time.sleep(4.0)
     offboard = Offboard(system)
     offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     offboard.start()
