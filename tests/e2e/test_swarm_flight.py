@@ -61,7 +61,7 @@ def _write_inputs(d: Path) -> tuple[Path, dict | None]:
     cfg.write_text(
         f"name: e2e8\nformation: {formation}\nmission: mission.yaml\nscale: 4.0\n"
         "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 4, min_separation: 3, "
-        "seed: 5}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n")
+        "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n")
     return cfg, design
 
 
@@ -168,15 +168,20 @@ def test_1_converges_to_an_affine_image_in_predicted_time(flight):
     k = np.searchsorted(tr.times, phases["consensus"])
     err = shape_error(np.asarray(design["reference"]), tr.positions[k, :, :2])
     assert err <= 0.02 * 1.5  # truth at the switch (bus view said <= 0.02)
-    h = float(design["gain"]["h"])
+    h = flown_h(run_dir)
     predicted = math.log(50) / (h * float(design["stress"]["margin"]))
     took = phases["consensus"] - phases["form"]
     assert took <= 3 * predicted + 10, (took, predicted)
 
 
+def flown_h(run_dir: Path) -> float:
+    """The h the agents fly (their settings: the config's control.h or the design's)."""
+    return float(json.loads(RunLayout(run_dir).agent_settings(1).read_text())["h"])
+
+
 def _law(design: dict, field_T, field_t, P: np.ndarray) -> np.ndarray:
     """u_i = sum_j c_ij (p_i - p_j), c_ij = -h k_i w_ij + sum_c kappa_c mu^c_ij (docs/agent.md)."""
-    h = float(design["gain"]["h"])
+    h = float(design["h_flown"])
     m = int(design["dimension"])
     kappa = {f"t{a + 1}": field_t[a] for a in range(m)}
     kappa.update({f"E{a + 1}{b + 1}": field_T[a][b] for a in range(m) for b in range(m)})
@@ -194,6 +199,7 @@ def _law(design: dict, field_T, field_t, P: np.ndarray) -> np.ndarray:
 def test_2_steady_velocities_match_the_designed_field(flight, mode):
     run_dir = flight["run_dir"]
     design = json.loads(RunLayout(run_dir).design.read_text())
+    design["h_flown"] = flown_h(run_dir)
     [ev] = [e for e in read_events(run_dir, "mode") if e["name"] == mode and e["command"] == "fly"]
     phases = _phase_times(run_dir)
     end = min(t for t in phases.values() if t > ev["activate_at"])
@@ -214,6 +220,7 @@ def test_2_trajectory_matches_offline_simulation(flight):
 
     run_dir = flight["run_dir"]
     design = json.loads(RunLayout(run_dir).design.read_text())
+    design["h_flown"] = flown_h(run_dir)
     [ev] = [e for e in read_events(run_dir, "mode") if e["name"] == "consensus"
             and e["command"] == "fly"]
     tr = _truth(run_dir)

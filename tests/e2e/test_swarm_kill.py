@@ -78,7 +78,8 @@ def test_5_swarm_holds_and_gcs_reports(killed):
     tr = _truth(run_dir)
     t0 = killed["t_kill"] + 2.0
     sel = (tr.times > t0) & (tr.times < t0 + 3.0)
-    speeds = np.linalg.norm(tr.velocities[sel][:, :, :2], axis=2)
+    others = [k for k, i in enumerate(tr.ids) if i != VICTIM]  # the victim's vehicle is on its
+    speeds = np.linalg.norm(tr.velocities[sel][:, others, :2], axis=2)  # own (GUID_TIMEOUT)
     assert speeds.max() < 0.15, speeds.max()
 
 
