@@ -201,7 +201,7 @@ class Vehicle:
             if p[0] == 0:
                 if not self.armed:
                     return ACCEPTED, ""
-                if not self.landed and int(p[1]) != FORCE_DISARM:
+                if not self.landed and p[1] != FORCE_DISARM:
                     return self.refusal(), "Disarm: vehicle is flying (use force 21196)"
                 self.arm(False, "ARM_DISARM" + (" forced" if not self.landed else ""))
                 return ACCEPTED, ""

@@ -82,6 +82,7 @@ class Emulator:
         self.prof = dict.fromkeys(("idle", "receive", "physics", "autopilot", "telemetry",
                                    "send", "truth"), 0.0)
         self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0}
+        self.errors = 0
 
     # -- start-up ---------------------------------------------------------------------------
     def bind(self) -> None:
@@ -396,7 +397,12 @@ class Emulator:
                                       "or stop"}
 
     def _dispatch(self, msg, ep: Endpoint) -> None:
-        self.vehicles[ep.row].handle(msg, ep)
+        try:
+            self.vehicles[ep.row].handle(msg, ep)
+        except Exception as exc:  # one odd message must never stop N vehicles
+            self.errors += 1
+            self.event(int(self.sysids[ep.row]), "error",
+                       f"{msg.get_type()} not handled: {type(exc).__name__}: {exc}")
 
     # -- shutdown -----------------------------------------------------------------------------
     def install_signals(self) -> None:

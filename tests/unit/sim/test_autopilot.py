@@ -7,6 +7,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim.autopilot import (
     ACCEPTED,
@@ -110,3 +112,54 @@ def test_px4_takeoff_param7_is_amsl():
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 498.0) == ACCEPTED
     assert fleet.p_sp[0, 2] == pytest.approx(10.0)
     assert v.mode.name == "AUTO.TAKEOFF"
+
+
+class RecordingIO(FakeIO):
+    def __init__(self):
+        super().__init__()
+        self.sent = []
+
+    def send(self, ep, msg):
+        self.sent.append(msg)
+
+    def statustext(self, ep, row, text):
+        pass
+
+    def after_command(self, *args):
+        pass
+
+    def count_foreign(self, row):
+        pass
+
+    def set_interval(self, row, ep, msgid, interval):
+        return ACCEPTED, ""
+
+    def request_message(self, row, ep, msgid):
+        return ACCEPTED, ""
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(["ardupilot", "px4"]),
+       st.lists(st.tuples(st.sampled_from([400, 176, 22, 21, 20, 189, 178, 511, 512, 520, 410,
+                                           0, 65535]),
+                          st.lists(any_float, min_size=7, max_size=7), st.integers(0, 2)),
+                min_size=1, max_size=8))
+def test_any_command_sequence_is_acked_and_never_raises(flavour, commands):
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    f = FLAVOURS[flavour]
+    fleet = Fleet(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
+    io = RecordingIO()
+    v = Vehicle(0, 1, f, fleet, AutopilotState(1, f.autopilot), Origin(), io, {})
+    for command, params, target in commands:
+        msg = mav.MAVLink_command_long_message(target, 1, command, 0, *params)
+        v.handle(msg, None)
+        v.tick(time.monotonic())
+        fleet.step(0.01)
+    acks = [m for m in io.sent if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == sum(1 for _, _, t in commands if t in (0, 1))
+    assert all(a.result in (ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED) for a in acks)
+    assert np.all(np.isfinite(fleet.pos))
