@@ -60,24 +60,24 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec(
         "aff1",
         "paper8.yaml",
-        "consensus",
+        "aff1",
         250.0,
         scale=0.008,
         start=((4.0, 0.0), (0.0, 4.0)),
         noise=0.6,
-        seed=1,
+        seed=15,
         caption="Fig. aff1, shaped consensus (kappa_s = kappa_r = -1): crosses t = 0, dots "
         "t = 250 s; an inward elliptical spiral onto an affine image of p*",
     ),
     FigureSpec(
         "aff2",
         "paper8.yaml",
-        "coverage",
+        "aff2",
         250.0,
         scale=0.01,
         start=((0.6, 0.0), (0.0, 0.6)),
         noise=0.15,
-        seed=2,
+        seed=16,
         snapshots=(175.0,),
         caption="Fig. aff2, area coverage (kappa_s = kappa_r = kappa_t1 = 1): snapshots at 175 s "
         "and 250 s; speed and size grow like exp(kappa_s t)",
@@ -85,12 +85,12 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec(
         "aff3",
         "paper8.yaml",
-        "escort",
+        "aff3",
         350.0,
         scale=0.03,
         start=((1.6, 0.4), (-0.2, 1.0)),
         noise=0.2,
-        seed=3,
+        seed=57,
         highlight=(2,),
         caption="Fig. aff3, escort (kappa_r = kappa_t1 = 1): agent 2 (red) stops, the others "
         "settle on closed ellipses around it; dots t = 350 s",
@@ -98,11 +98,11 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec(
         "aff4",
         "paper8.yaml",
-        "shear",
+        "aff4",
         250.0,
         scale=0.02,
         noise=0.1,
-        seed=4,
+        seed=19,
         highlight=(4, 8),
         caption="Fig. aff4, shear (kappa_s1 = 1): agents 4 and 8 (y* = 0, red) stop, rows y* = 1 "
         "and y* = -1 slide in opposite directions; dots t = 250 s",

@@ -47,30 +47,39 @@ class Scenario:
     h_critical: float | None  # exact critical gain of the (scaled) mode, if the design gives it
 
 
+def _mtime(path: Path) -> int:
+    try:
+        return path.stat().st_mtime_ns
+    except OSError:
+        return -1  # let the loader report the missing file in its own words
+
+
 @functools.lru_cache(maxsize=8)
-def _designed(path: str, mtime_ns: int):
-    """(config, design) of a formation file; cached so figures/tests design each file once."""
+def _config(path: str, mtime_ns: int):
     from swarmctl.config.formation import load_formation
+
+    return load_formation(path)
+
+
+@functools.lru_cache(maxsize=8)
+def _design(path: str, mtime_ns: int):
     from swarmctl.formation.design import design_formation
 
-    cfg = load_formation(path)
-    return cfg, design_formation(cfg)
+    return design_formation(_config(path, mtime_ns))
 
 
 def design_of(config: str | Path):
+    """(config, design) of a formation file, cached so that figures/tests design it once."""
     path = Path(config)
-    try:
-        mtime = path.stat().st_mtime_ns
-    except OSError:
-        mtime = -1  # let the loader report the missing file in its own words
-    return _designed(str(path), mtime)
+    return _config(str(path), _mtime(path)), _design(str(path), _mtime(path))
 
 
 def load_scenario(
     config: str | Path, mode: str, h: float | None = None, scale: float = 1.0
 ) -> Scenario:
     """Design `config` and build the closed loop of `mode` at gain h and overall scale kappa."""
-    cfg, design = design_of(config)
+    path = Path(config)
+    cfg = _config(str(path), _mtime(path))  # cheap: check the request before designing
     modes = list(cfg.modes)
     if mode not in modes:
         raise SimulateError(
@@ -81,6 +90,7 @@ def load_scenario(
         raise SimulateError(f"--h must be a positive gain, got {h}")
     if not math.isfinite(scale) or scale == 0:
         raise SimulateError(f"--scale must be a non-zero finite number, got {scale}")
+    cfg, design = design_of(path)
     field = design.mode_field(mode)
     Lmu = np.asarray(design.lmu(field), dtype=float)
     # closed_loop = -h_d K L + Lmu at the design's gain: recover K L to re-gain and re-scale

@@ -52,7 +52,7 @@ def test_reference_start_stays_on_s_and_moves_as_predicted(tmp_path, capsys):
         "simulate",
         PAPER8,
         "--mode",
-        "shear",
+        "aff4",
         "--init",
         "reference",
         "--duration",
@@ -207,6 +207,12 @@ def test_figures_command_writes_every_png(tmp_path, capsys):
     for key in ("aff1", "aff2", "aff3", "aff4"):
         assert f"{key}: {tmp_path / key}.png" in out
         _png(tmp_path / f"{key}.png")
+    lines = {line.split(":")[0]: line for line in out.splitlines()}
+    # the captions' claims: escort - agent 2 stops; shear - agents 4 and 8 stop; coverage grows
+    assert "slowest agent 2 " in lines["aff3"]
+    assert "slowest agent 4 " in lines["aff4"] or "slowest agent 8 " in lines["aff4"]
+    assert float(lines["aff2"].split("size x")[1].split(",")[0]) > 5
+    assert float(lines["aff1"].split("size x")[1].split(",")[0]) < 0.5
     if (tmp_path / "aff3d.png").exists():
         _png(tmp_path / "aff3d.png")
     else:
