@@ -1,0 +1,95 @@
+"""Diagnoses for frameworks without a usable stress, and edges that would fix them.
+
+A suggestion is verified, never guessed: an edge set is offered only if the augmented framework
+passes the plain SDP test (lambda_min > 0 for some unit stress, i.e. universally rigid).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarmctl.formation import FormationError
+from swarmctl.formation.framework import Framework
+
+
+def _universally_rigid(fw: Framework) -> bool:
+    from swarmctl.formation.stress import PSD_TOL, sdp_lambda_min
+
+    fw.check_structure()
+    r = fw.n - fw.m - 1
+    if fw.stress_basis.shape[1] == 0 or fw.stress_rank < r:
+        return False
+    t, _, _ = sdp_lambda_min(fw, early_positive=True)
+    return t > PSD_TOL * max(1.0, float(np.abs(fw.reduced_basis).max()))
+
+
+def missing_edges_by_length(fw: Framework) -> list[tuple[int, int]]:
+    p = fw.centred
+    have = set(fw.edge_index)
+    cand = [(i, j) for i in range(fw.n) for j in range(i + 1, fw.n) if (i, j) not in have]
+    cand.sort(key=lambda e: float(np.linalg.norm(p[e[0]] - p[e[1]])))
+    return cand
+
+
+def suggest_edges(fw: Framework, max_single: int = 40) -> list[list[tuple[int, int]]]:
+    """Edge sets whose addition makes the framework universally rigid (verified), best first.
+
+    First single edges (shortest first, at most `max_single` tried); otherwise a greedy set:
+    add the shortest missing edges until the SDP test passes.
+    """
+    cand = missing_edges_by_length(fw)
+    singles: list[list[tuple[int, int]]] = []
+    for e in cand[:max_single]:
+        try:
+            if _universally_rigid(Framework(fw.reference, fw.edges + (e,))):
+                singles.append([e])
+        except FormationError:
+            continue
+        if len(singles) >= 5:
+            break
+    if singles:
+        return singles
+    added: list[tuple[int, int]] = []
+    step = max(1, fw.n // 4)
+    for k in range(0, len(cand), step):
+        added = cand[: k + step]
+        try:
+            if _universally_rigid(Framework(fw.reference, fw.edges + tuple(added))):
+                return [added]
+        except FormationError:
+            continue
+    return []
+
+
+def _fmt(edges: list[tuple[int, int]]) -> str:
+    return ", ".join(f"[{i + 1}, {j + 1}]" for i, j in edges)
+
+
+def no_stress_error(fw: Framework, kind: str, t1: float | None = None,
+                    margin: float | None = None) -> FormationError:
+    """The FormationError for: 'rank' (stress rank too low), 'psd' (PSD route requested but not
+    universally rigid) or 'gain' (gain route found no positive margin)."""
+    r = fw.n - fw.m - 1
+    if kind == "rank":
+        what = (f"stress rank too low: the best stress has rank {fw.stress_rank} < n - m - 1 = {r}"
+                f" (stress space of dimension {fw.stress_basis.shape[1]}), so the graph does not "
+                f"fix the shape up to an affine map (not globally rigid; a Laplacian would have "
+                f"extra zero eigenvalues)")
+    elif kind == "psd":
+        what = (f"not universally rigid: no positive semidefinite stress exists (best "
+                f"lambda_min = {t1:.4g} < 0); use route 'auto' to try diagonal gains")
+    else:
+        what = (f"no stress with diagonal gains found (best margin {margin:.3g} <= 0; plain SDP "
+                f"lambda_min = {t1:.4g})")
+    try:
+        sets = suggest_edges(fw) if fw.n <= 120 else []
+    except FormationError:
+        sets = []
+    if sets and len(sets[0]) == 1:
+        fix = "add one of the edges " + ", ".join(_fmt(s) for s in sets) + \
+            " (each makes it universally rigid)"
+    elif sets:
+        fix = f"add the edges {_fmt(sets[0])} (together they make it universally rigid)"
+    else:
+        fix = "add edges (e.g. a Delaunay triangulation of p* plus nearest neighbours)"
+    return FormationError(f"{what}; {fix}")

@@ -1,0 +1,210 @@
+"""Stress weights w (L = B diag(w) B^T, L P̄ = 0) by one of two routes (paper-notes §2).
+
+PSD route (universally rigid frameworks, Zhao 2018 / Lin 2016). With w = N c over the stress space
+and A(c) = U2^T L(N c) U2:
+  1. t* = max { t : A(c) >= t I, |c| <= 1 }   (the plain SDP; t* > 0 iff a PSD stress of full rank
+     n - m - 1 exists, i.e. the framework is universally rigid);
+  2. if t* > 0, the best-conditioned stress  min { tau : I <= A(c) <= tau I }, which maximises the
+     scale-free ratio lambda_min / lambda_max of the non-zero spectrum of L: that ratio sets the
+     convergence rate reachable at the largest stable control step.
+Both are solved on the reduced problem with our own barrier method (swarmctl.formation.lmi).
+
+Gain route (globally but not universally rigid, e.g. the paper's printed example): choose a
+diagonal K = diag(k_i) with RMS 1 (mean k_i^2 = 1), and a unit stress w = N c maximising the margin
+min Re lambda(KL) over the non-zero eigenvalues (those of A(c) U2^T K U2). Non-convex: global
+differential evolution for small stress spaces, eigenvalue-sensitivity ascent from several starts
+otherwise: d lambda / d k_i = (y^H A U2^T e_i)(e_i^T U2 x) / (y^H x).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+from swarmctl.formation import FormationError
+from swarmctl.formation.framework import Framework
+from swarmctl.formation.lmi import LMI, solve_barrier
+
+# A stress whose lambda_min(A) is below this (relative to lambda_max) is not "strictly" PSD.
+PSD_TOL = 1e-7
+
+
+@dataclass(frozen=True, eq=False)
+class StressDesign:
+    weights: np.ndarray  # (|E|,), unit 2-norm
+    gains: np.ndarray  # (n,)
+    route: str  # "psd" | "gain"
+    reason: str
+    margin: float  # min Re of the non-zero eigenvalues of K L
+    lambda_max: float  # max |.| of the non-zero eigenvalues of K L
+    sdp_lambda_min: float  # t*: optimum of the plain SDP (unit-norm stress)
+    iterations: int = 0
+
+    @property
+    def ratio(self) -> float:
+        return self.margin / self.lambda_max if self.lambda_max > 0 else 0.0
+
+
+def nonzero_spectrum(fw: Framework, weights: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """Eigenvalues of K L other than its m + 1 structural zeros: eig(A U2^T K U2)."""
+    U = fw.u_perp
+    A = fw.reduced(weights)
+    return np.linalg.eigvals(A @ (U.T @ (gains[:, None] * U)))
+
+
+def sdp_lambda_min(fw: Framework, early_positive: bool = False) -> tuple[float, np.ndarray, int]:
+    """t* = max lambda_min(U2^T L(N c) U2) over |c| <= 1, and its c (stage 1).
+
+    With early_positive, stop as soon as some c with lambda_min > 0 is certified.
+    """
+    d = fw.stress_basis.shape[1]
+    scale = max(1.0, float(np.abs(fw.reduced_basis).max()) if d else 1.0)
+
+    def stop(c, s, gap):
+        if early_positive and s > 1e-3 * scale:
+            return True
+        # certified: optimum <= s + gap < 0 (no PSD stress), or ~0 (degenerate)
+        return s + gap < -PSD_TOL * scale or (gap < PSD_TOL * scale)
+
+    res = solve_barrier(fw, [LMI(1.0, -1.0, 0.0)], q=-1.0, c0=np.zeros(d), s0=-scale,
+                        ball=True, rel_tol=1e-7, abs_tol=1e-10, stop=stop)
+    return res.s, res.c, res.newton_steps
+
+
+def psd_route(fw: Framework, c1: np.ndarray, t1: float) -> tuple[np.ndarray, int]:
+    """Best-conditioned PSD stress (stage 2) started from the stage-1 point: returns unit w."""
+    c0 = c1 / t1 * 1.05  # A(c0) >= 1.05 I
+    A0 = np.tensordot(c0, fw.reduced_basis, axes=1)
+    tau0 = float(np.linalg.eigvalsh(A0)[-1]) * 1.1 + 0.1
+    res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0, s0=tau0,
+                        ball=False, rel_tol=1e-5, t0=10.0 / tau0, growth=10.0)
+    w = fw.stress_basis @ res.c
+    return w / np.linalg.norm(w), res.newton_steps
+
+
+def _gain_objective(A: np.ndarray, KU: np.ndarray) -> float:
+    return float(np.linalg.eigvals(A @ KU).real.min())
+
+
+def normalise_gains(k: np.ndarray) -> np.ndarray:
+    """K scaled to RMS 1 (mean k_i^2 = 1): the margin of a unit stress is then comparable."""
+    return k * np.sqrt(k.size) / np.linalg.norm(k)
+
+
+def gain_route(fw: Framework, seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+    """(unit w, k with RMS 1, margin) maximising min Re eig(K L) over the non-zero spectrum."""
+    N, U, Ab = fw.stress_basis, fw.u_perp, fw.reduced_basis
+    n, d = fw.n, N.shape[1]
+    UU = np.einsum("ia,ib->iab", U, U)  # U2^T K U2 = sum_i k_i UU_i
+
+    if d <= 4 and n <= 12:
+        # global search: vectorised differential evolution over (k, c), both normalised inside
+        def f_vec(X):  # X: (n + d, S)
+            X = X.T
+            k = X[:, :n] / np.maximum(np.linalg.norm(X[:, :n], axis=1, keepdims=True), 1e-12)
+            c = X[:, n:] / np.maximum(np.linalg.norm(X[:, n:], axis=1, keepdims=True), 1e-12)
+            A = np.einsum("sk,kab->sab", c, Ab)
+            KU = np.einsum("si,iab->sab", k * np.sqrt(n), UU)
+            return -np.linalg.eigvals(A @ KU).real.min(axis=1)
+
+        res = scipy.optimize.differential_evolution(
+            f_vec, [(-1.0, 1.0)] * (n + d), seed=seed, vectorized=True, maxiter=500,
+            popsize=20, tol=1e-12, polish=False, updating="deferred")
+        x = res.x
+        # local polish (derivative-free: the objective is non-smooth at multiple eigenvalues)
+        pol = scipy.optimize.minimize(lambda z: f_vec(z[:, None])[0], x, method="Nelder-Mead",
+                                      options={"maxiter": 3000, "xatol": 1e-10, "fatol": 1e-13})
+        if pol.fun < res.fun:
+            x = pol.x
+        k, c = x[:n], x[n:] / np.linalg.norm(x[n:])
+    else:
+        k, c = _gain_ascent(fw, seed)
+    k = normalise_gains(k)
+    w = N @ c
+    margin = _gain_objective(np.tensordot(c, Ab, axes=1), np.einsum("i,iab->ab", k, UU))
+    return w, k, margin
+
+
+def _gain_ascent(fw: Framework, seed: int, starts: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Multi-start ascent of a soft-min of Re lambda(A(c) U2^T K U2) with eigen-sensitivities
+    (k and c normalised inside, so the search is unconstrained)."""
+    N, U, Ab = fw.stress_basis, fw.u_perp, fw.reduced_basis
+    n, d = fw.n, N.shape[1]
+    rng = np.random.default_rng(seed)
+    _, c1, _ = sdp_lambda_min(fw)
+    if np.linalg.norm(c1) < 1e-9:
+        c1 = rng.standard_normal(d)
+
+    def f_and_g(x, beta):
+        kr, c = x[:n], x[n:]
+        nk, nc = np.linalg.norm(kr), np.linalg.norm(c)
+        k, ch = kr * np.sqrt(n) / nk, c / nc
+        A = np.tensordot(ch, Ab, axes=1)
+        KU = U.T @ (k[:, None] * U)
+        lam, V = np.linalg.eig(A @ KU)
+        Winv = np.linalg.inv(V)  # rows: left eigenvectors with y^H x = 1
+        re = lam.real
+        lo = re.min()
+        e = np.exp(-beta * (re - lo))
+        wts = e / e.sum()
+        f = lo - np.log(e.sum()) / beta
+        dk = ((Winv @ A @ U.T) * (U @ V).T).real  # d lambda_j / d k_i
+        gk = wts @ dk
+        gk = (gk - k * (k @ gk) / n) * np.sqrt(n) / nk
+        dc = np.einsum("jr,lrs,sj->jl", Winv, Ab, KU @ V).real  # d lambda_j / d ch_l
+        gch = wts @ dc
+        gc = (gch - ch * (ch @ gch)) / nc
+        return -f, -np.concatenate([gk, gc])
+
+    best: tuple[float, tuple[np.ndarray, np.ndarray] | None] = (-np.inf, None)
+    for s in range(starts):
+        c0 = c1 / np.linalg.norm(c1) + (0.5 * rng.standard_normal(d) / np.sqrt(d) if s else 0)
+        k0 = rng.uniform(-1, 1, n) if s else np.ones(n)
+        x = np.concatenate([k0, c0])
+        for beta in (5.0, 50.0, 500.0):
+            r = scipy.optimize.minimize(f_and_g, x, args=(beta,), jac=True, method="L-BFGS-B",
+                                        options={"maxiter": 300})
+            x = r.x
+        k, c = normalise_gains(x[:n]), x[n:] / np.linalg.norm(x[n:])
+        val = _gain_objective(np.tensordot(c, Ab, axes=1), U.T @ (k[:, None] * U))
+        if val > best[0]:
+            best = (val, (k, c))
+    assert best[1] is not None
+    return best[1]
+
+
+def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDesign:
+    """Pick the route and design (w, K); raise FormationError with a diagnosis if neither works.
+
+    route: "auto" (PSD when the framework is universally rigid, else gain), "psd" or "gain".
+    """
+    from swarmctl.formation.diagnose import no_stress_error
+
+    fw.check_structure()
+    r = fw.n - fw.m - 1
+    if fw.stress_basis.shape[1] == 0 or fw.stress_rank < r:
+        raise no_stress_error(fw, "rank")
+    t1, c1, it1 = sdp_lambda_min(fw)
+    scale = max(1.0, float(np.abs(fw.reduced_basis).max()))
+    if t1 > PSD_TOL * scale and route in ("auto", "psd"):
+        w, it2 = psd_route(fw, c1, t1)
+        ev = nonzero_spectrum(fw, w, np.ones(fw.n)).real
+        reason = (f"universally rigid: a positive semidefinite stress of full rank {r} exists "
+                  f"(plain SDP lambda_min = {t1:.4g} for a unit stress); weights chosen for the "
+                  f"best lambda_min/lambda_max of the non-zero spectrum")
+        return StressDesign(w, np.ones(fw.n), "psd", reason, float(ev.min()), float(ev.max()),
+                            t1, it1 + it2)
+    if route == "psd":
+        raise no_stress_error(fw, "psd", t1)
+    w, k, margin = gain_route(fw, seed)
+    if margin <= 1e-6:
+        raise no_stress_error(fw, "gain", t1, margin)
+    ev = nonzero_spectrum(fw, w, k)
+    why = (f"no positive semidefinite stress (best lambda_min = {t1:.4g} < 0 for a unit "
+           f"stress), but a stress of full rank {r} exists (globally rigid): diagonal gains K "
+           f"make every non-zero eigenvalue of K L positive" if t1 <= PSD_TOL * scale else
+           "gain route requested")
+    return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), t1,
+                        it1)
