@@ -3,8 +3,10 @@
 Ground truth comes from the emulator's truth.csv (ENU, every vehicle at the truth rate); the mode
 timeline and phase reasons from the GCS's events; clips and stale links from the agents' last
 statuses. Figures reuse swarmctl/plotting.py (the paper's style):
-  plots/trajectories.png   paper-style trajectories of the flying part (crosses = start of the
-                           formation phase, dots = snapshots at phase changes and the end)
+  plots/trajectories.png   paper-style trajectories of the whole flight (crosses = start of
+                           the formation phase, dots = the formation before landing)
+  plots/phase-<k>-<name>.png  one such figure per flown phase (crosses = phase start, dots =
+                           its middle and its end), like the paper's one figure per motion
   plots/shape_error.png    shape error e(p) (distance to the affine set S, relative) vs time
   plots/speed.png          every agent's horizontal speed vs time with the speed limit
   plots/size.png           formation size (RMS distance to the centroid) vs time
@@ -103,12 +105,23 @@ def write_plots(data: RunData) -> list[Path]:
     bands = phase_bands(data)
     a, b = flying_window(data)
     traj = data.positions[a : b + 1, :, :m]
-    snaps = [t0 for t0, _, _ in bands if rel[a] < t0 < rel[b]]
+    name = data.design.get("formation", "")
     paths = [plot_trajectories(out_dir / "trajectories.png", edges, traj, rel[a : b + 1],
-                               snapshots=snaps,
-                               title=f"{data.design.get('formation', '')}: crosses t = "
-                                     f"{rel[a]:.0f} s, dots at phase changes and t = "
-                                     f"{rel[b]:.0f} s")]
+                               title=f"{name}: whole flight, crosses t = {rel[a]:.0f} s, "
+                                     f"dots t = {rel[b]:.0f} s")]
+    # One figure per flown phase, as the paper shows one figure per motion.
+    k = 0
+    for t0, t1, label in bands:
+        i0, i1 = np.searchsorted(rel, t0), np.searchsorted(rel, t1) - 1
+        if label in ("takeoff", "land", None) or i1 - i0 < 3 or i0 < a or i1 > b:
+            continue
+        k += 1
+        mid = [0.5 * (t0 + t1)]
+        paths.append(plot_trajectories(
+            out_dir / f"phase-{k}-{label}.png", edges, data.positions[i0 : i1 + 1, :, :m],
+            rel[i0 : i1 + 1], snapshots=mid,
+            title=f"{name}, phase {label}: crosses t = {t0:.0f} s, dots t = {mid[0]:.0f}, "
+                  f"{t1:.0f} s"))
     err = shape_series(data)
     paths.append(plot_series(out_dir / "shape_error.png", rel, {"shape error": err},
                              "distance to S (relative)", log=True, bands=bands,
