@@ -203,9 +203,9 @@ def test_delay_zero_equals_exact_and_small_delay_is_close():
     assert simulate(A, P0, times, Variant(delay=0.0)).method == "expm"
     rk4 = simulate(A, P0, times, Variant(delay=0.0, saturate=1e12, step=0.005))
     assert np.max(np.abs(rk4.positions - exact.positions)) < 1e-7
-    small = simulate(A, P0, times, Variant(delay=1e-3, step=1e-3))
+    small = simulate(A, P0, times, Variant(delay=0.01, step=0.01))
     gap = np.max(np.abs(small.positions - exact.positions))
-    assert 1e-7 < gap < 1e-2
+    assert 1e-5 < gap < 0.05  # O(tau): a real, small, difference
 
 
 def test_delay_matches_the_method_of_steps_solution():
@@ -246,3 +246,39 @@ def test_sparse_loop_is_accepted():
     ex = simulate_exact(scipy.sparse.csr_array(A), ref * 2, [0.0, 1.0])
     assert np.allclose(tr.final, ex.final, atol=1e-6)
     assert math.isclose(formation_size(ex.final), 2 * math.sqrt(2) * math.exp(-1), rel_tol=1e-9)
+
+
+# --- on the real design of the paper's example (E1's design, K route) -------------------------
+
+
+def _paper8():
+    from pathlib import Path
+
+    from swarmctl.commands.simulate import design_of
+
+    return design_of(Path(__file__).resolve().parents[3] / "configs" / "paper8.yaml")
+
+
+def test_paper8_zoh_diverges_beyond_the_designs_max_period():
+    from swarmctl.formation.shape import shape_error as distance_to_s
+
+    cfg, d = _paper8()
+    field = d.mode_field("consensus")
+    A = d.closed_loop(field)
+    dt_max = d.stability(field).max_period
+    assert 0 < dt_max < 10
+    ref = np.asarray(cfg.reference, dtype=float)
+    P0 = ref * 2 + np.random.default_rng(0).normal(size=ref.shape) * 0.3
+    e0 = distance_to_s(ref, P0)
+    errors = {}
+    for f in (0.9, 1.1):
+        period = f * dt_max
+        tr = simulate(A, P0, np.arange(301) * period, Variant(period=period))
+        errors[f] = distance_to_s(ref, tr.final)
+    assert errors[0.9] < 1e-3 * e0
+    assert errors[1.1] > 10 * e0
+    # and the exact solution reaches S and moves as Theorem 1 predicts
+    tr = simulate_exact(A, P0, sample_times(60, dt=1.0))
+    assert distance_to_s(ref, tr.final) < 1e-8
+    predicted = d.lmu(field) @ tr.final
+    assert np.linalg.norm(tr.velocities[-1] - predicted) < 1e-6 * np.linalg.norm(predicted)
