@@ -138,7 +138,9 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
     secs = {k: stats1["seconds"][k] - stats0["seconds"][k] for k in stats1["seconds"]}
     steps = stats1["steps"] - stats0["steps"]
     rates = sorted(c / elapsed for c in lpn)
+    sent = (stats1["sent"]["LOCAL_POSITION_NED"][0] - stats0["sent"]["LOCAL_POSITION_NED"][0])
     return {"n": n, "cpu_percent": 100.0 * busy / elapsed, "lpn_mean": sum(rates) / n,
+            "lpn_sent": sent / elapsed / n,
             "lpn_min": rates[0], "offboard_fps": frames / elapsed, "gcs_fps": gcs_frames / elapsed,
             "steps_per_s": steps / elapsed, "tick_rate": stats1["tick_rate"],
             "share": {k: 100.0 * v / elapsed for k, v in secs.items()}}
@@ -148,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     sizes = [int(x) for x in str(args.vehicles).split(",") if x]
     print(f"sim bench: {os.cpu_count()} CPUs (shared machine: numbers are noisy); emulator "
           f"pinned to CPU {args.cpu}; default rates (LOCAL_POSITION_NED 50 Hz offboard + GCS link)")
-    print(f"{'N':>5} {'CPU%':>6} {'LPN Hz mean':>11} {'LPN Hz min':>10} {'offboard f/s':>12} "
+    print(f"{'N':>5} {'CPU%':>6} {'LPN Hz sent':>11} {'recv mean':>9} {'recv min':>8} "
+          f"{'offboard f/s':>12} "
           f"{'gcs f/s':>8} {'steps/s':>8}  time split (% of wall: telemetry[send] recv "
           "physics autopilot truth idle)")
     results = []
@@ -156,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
         r = measure(n, args.seconds, args.warmup, args.cpu)
         results.append(r)
         s = r["share"]
-        print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_mean']:>11.1f} {r['lpn_min']:>10.1f} "
+        print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_sent']:>11.1f} {r['lpn_mean']:>9.1f} "
+              f"{r['lpn_min']:>8.1f} "
               f"{r['offboard_fps']:>12.0f} {r['gcs_fps']:>8.0f} {r['steps_per_s']:>8.1f}  "
               f"{s['telemetry']:.0f}[{s['send']:.0f}] {s['receive']:.0f} {s['physics']:.0f} "
               f"{s['autopilot']:.0f} {s['truth']:.0f} {s['idle']:.0f}", flush=True)
@@ -172,5 +176,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"saturates at N = {r['n']}: CPU {r['cpu_percent']:.0f} %, slowest vehicle "
               f"{r['lpn_min']:.1f} Hz; the biggest share is {top} "
               f"({r['share'][top]:.0f} % of wall, of which sendto {r['share']['send']:.0f} %)")
+    big = max(results, key=lambda r: r["n"])
+    frames = big["offboard_fps"] + big["gcs_fps"]
+    cpu_s = big["cpu_percent"] / 100.0
+    if frames and cpu_s:
+        us = 1e6 * cpu_s / frames
+        from sim.telemetry import STREAMS
+
+        per_vehicle = sum(st.offboard_hz + st.gcs_hz for st in STREAMS)
+        print(f"cost at N = {big['n']}: {us:.1f} us of CPU per frame sent (pack + sendto + loop), "
+              f"so one uncontended core carries ~{1e6 / us / per_vehicle:.0f} vehicles at the "
+              f"default {per_vehicle:.0f} frames/s per vehicle; beyond that sendto (one syscall "
+              "per datagram) is the limit")
     Path(tempfile.gettempdir(), "sim-bench.json").write_text(json.dumps(results, indent=1))
     return 0
