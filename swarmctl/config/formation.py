@@ -178,7 +178,8 @@ def _edges(raw: Any, n: int, source: str) -> tuple[tuple[int, int], ...]:
                               "an edge must join two different agents; remove it")
         key = frozenset((i, j))
         if key in seen:
-            raise ConfigError(source, fld, f"duplicate edge [{i}, {j}] (same as edges[{seen[key]}])",
+            raise ConfigError(source, fld,
+                              f"duplicate edge [{i}, {j}] (same as edges[{seen[key]}])",
                               "list each undirected edge once; remove one of them")
         seen[key] = k
         out.append((i - 1, j - 1))

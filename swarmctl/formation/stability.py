@@ -66,10 +66,10 @@ def largest_root(Ak: np.ndarray, M: np.ndarray, shift: float = 0.0, rtol: float 
         if hi > 1e12:
             raise FloatingPointError("off-shape block not stabilised by any gain")
     # walk down to the first h where it fails (alpha is not monotone in general)
-    lo = hi
+    lo, top = hi, hi
     while True:
         lo /= 2.0
-        if lo < 1e-9 * hi:
+        if lo < 1e-9 * top:
             return 0.0 if f(0.0) < 0.0 else scipy.optimize.brentq(f, 0.0, lo * 2.0)
         if f(lo) >= 0.0:
             break

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
-from swarmctl.formation import FormationError
 from swarmctl.formation.framework import Framework
 from swarmctl.formation.lmi import LMI, solve_barrier
 
