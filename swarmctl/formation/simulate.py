@@ -345,5 +345,5 @@ def simulate(
                 positions[k_out], velocities[k_out] = _hermite(iv, h, float(times[k_out]))
             k_out += 1
         P, V, dP, dV = Pn, Vn, eP, eV
-    method = "zoh" if period is not None and lag is None and tau == 0 else "rk4"
+    method = "zoh" if period is not None and lag is None else "rk4"
     return Trajectory(times, positions, velocities, method, n_steps)
