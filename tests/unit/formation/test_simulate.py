@@ -195,6 +195,24 @@ def test_saturation_clips_speeds_and_breaks_the_invariance_of_s():
     assert max(shape_error(ref, P) for P in slow.positions) < 1e-9
 
 
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), frac=st.floats(0.05, 0.9), period=st.floats(0.01, 0.2))
+def test_saturated_zoh_is_the_exact_clipped_euler_map(seed, frac, period):
+    rng = np.random.default_rng(seed)
+    ref, A = loop(rng.normal(size=(5, 2)), -0.3 * np.eye(2) + W, np.zeros(2), seed=seed)
+    P0 = ref * 3 + rng.normal(size=ref.shape)
+    vmax = frac * np.linalg.norm(A @ P0, axis=1).max()
+    ticks = 40
+    tr = simulate(A, P0, np.arange(ticks + 1) * period, Variant(saturate=vmax, period=period))
+    P = P0.copy()
+    for _ in range(ticks):  # P_{k+1} = P_k + dt sat(A P_k), by hand
+        U = A @ P
+        speed = np.linalg.norm(U, axis=1, keepdims=True)
+        P = P + period * U * np.minimum(1.0, vmax / np.maximum(speed, 1e-300))
+    assert np.allclose(tr.final, P, rtol=1e-10, atol=1e-10)
+    assert tr.speeds().max() <= vmax * (1 + 1e-9)
+
+
 def test_delay_zero_equals_exact_and_small_delay_is_close():
     ref, A = loop(np.random.default_rng(8).normal(size=(5, 2)), -np.eye(2) - W, np.zeros(2))
     P0 = ref + np.random.default_rng(9).normal(size=ref.shape)
