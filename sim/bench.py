@@ -93,6 +93,7 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
         lpn = [0] * n
         frames = 0
         gcs_frames = 0
+        datagrams = 0
         counting = False
         t_start = time.monotonic()
         t_measure = t_start + warmup
@@ -105,7 +106,7 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
                 cpu0 = ps.cpu_times()
                 stats0 = _control(info["control"], "stats")
                 lpn = [0] * n
-                frames = gcs_frames = 0
+                frames = gcs_frames = datagrams = 0
                 t0 = time.monotonic()
             if now >= t_end:
                 break
@@ -116,12 +117,17 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
                         data = s.recv(2048)
                     except BlockingIOError:
                         break
-                    if k < 0:
-                        gcs_frames += 1
-                        continue
-                    frames += 1
-                    if len(data) > 9 and data[0] == 0xFD and data[7] == LPN_ID and not data[8]:
-                        lpn[k] += 1
+                    # a datagram may bundle several frames: walk their headers
+                    at, size = 0, len(data)
+                    while at + 12 <= size and data[at] == 0xFD:
+                        if k < 0:
+                            gcs_frames += 1
+                        else:
+                            frames += 1
+                            if data[at + 7] == LPN_ID and not data[at + 8]:
+                                lpn[k] += 1
+                        at += data[at + 1] + 12
+                    datagrams += 1
         elapsed = time.monotonic() - t0
         cpu1 = ps.cpu_times()
         stats1 = _control(info["control"], "stats")
@@ -140,7 +146,7 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
     rates = sorted(c / elapsed for c in lpn)
     sent = (stats1["sent"]["LOCAL_POSITION_NED"][0] - stats0["sent"]["LOCAL_POSITION_NED"][0])
     return {"n": n, "cpu_percent": 100.0 * busy / elapsed, "lpn_mean": sum(rates) / n,
-            "lpn_sent": sent / elapsed / n,
+            "lpn_sent": sent / elapsed / n, "datagrams_per_s": datagrams / elapsed,
             "lpn_min": rates[0], "offboard_fps": frames / elapsed, "gcs_fps": gcs_frames / elapsed,
             "steps_per_s": steps / elapsed, "tick_rate": stats1["tick_rate"],
             "share": {k: 100.0 * v / elapsed for k, v in secs.items()}}
@@ -151,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"sim bench: {os.cpu_count()} CPUs (shared machine: numbers are noisy); emulator "
           f"pinned to CPU {args.cpu}; default rates (LOCAL_POSITION_NED 50 Hz offboard + GCS link)")
     print(f"{'N':>5} {'CPU%':>6} {'LPN Hz sent':>11} {'recv mean':>9} {'recv min':>8} "
-          f"{'offboard f/s':>12} "
+          f"{'offboard f/s':>12} {'datagr/s':>8} "
           f"{'gcs f/s':>8} {'steps/s':>8}  time split (% of wall: telemetry[send] recv "
           "physics autopilot truth idle)")
     results = []
@@ -161,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
         s = r["share"]
         print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_sent']:>11.1f} {r['lpn_mean']:>9.1f} "
               f"{r['lpn_min']:>8.1f} "
-              f"{r['offboard_fps']:>12.0f} {r['gcs_fps']:>8.0f} {r['steps_per_s']:>8.1f}  "
+              f"{r['offboard_fps']:>12.0f} {r['datagrams_per_s']:>8.0f} {r['gcs_fps']:>8.0f} "
+              f"{r['steps_per_s']:>8.1f}  "
               f"{s['telemetry']:.0f}[{s['send']:.0f}] {s['receive']:.0f} {s['physics']:.0f} "
               f"{s['autopilot']:.0f} {s['truth']:.0f} {s['idle']:.0f}", flush=True)
     ok = [r["n"] for r in results if r["lpn_min"] >= 45.0 and r["cpu_percent"] < 95]

@@ -224,40 +224,61 @@ class Emulator:
                            landed_state(self.fleet, np.arange(self.n)), self.alive)
 
     def _telemetry(self, now: float) -> None:
+        """Send what is due. Frames of one vehicle and link due on the same tick share one
+        datagram (as PX4's MAVLink module bundles them): one sendto per vehicle per tick."""
         boot_ms = int((now - self.start_mono) * 1000) & 0xFFFFFFFF
         for link in (0, 1):
             due_all = (self.next_due[:, link, :] <= now) & self.alive[:, None]
             if not due_all.any():
                 continue
-            eps = self.endpoints[link]
+            batches = []
             for k in np.flatnonzero(due_all.any(axis=0)):
                 idx = np.flatnonzero(due_all[:, k])
-                self._send_stream(link, k, idx, boot_ms)
+                batches.append((idx, self._pack_stream(link, k, idx, boot_ms)))
                 nd = self.next_due[idx, link, k] + self.interval[idx, link, k]
                 late = nd < now
                 nd[late] = now + self.interval[idx[late], link, k]
                 self.next_due[idx, link, k] = nd
-            del eps
+            t0 = time.perf_counter()
+            if len(batches) == 1:
+                idx, frames = batches[0]
+                self._send_rows(link, idx.tolist(), frames)
+            else:
+                bundles: dict[int, list[bytes]] = {}
+                for idx, frames in batches:
+                    for row, frame in zip(idx.tolist(), frames, strict=True):
+                        bundles.setdefault(row, []).append(frame)
+                self._send_rows(link, list(bundles), list(bundles.values()))
+            self.prof["send"] += time.perf_counter() - t0
 
-    def _send_stream(self, link: int, k: int, idx: np.ndarray, boot_ms: int) -> None:
-        eps = self.endpoints[link]
+    def _pack_stream(self, link: int, k: int, idx: np.ndarray, boot_ms: int) -> list[bytes]:
         payload = self.reporter.build(k, idx, boot_ms)
         frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link])
         self.seq[idx, link] += 1
-        t0 = time.perf_counter()
-        for row, frame in zip(idx.tolist(), frames, strict=True):
+        self.sent_by_stream[link, k] += len(frames)
+        return frames
+
+    def _send_rows(self, link: int, rows: list[int], frames: list) -> None:
+        """frames[j] (bytes, or a list of frames to bundle) goes to vehicle rows[j]."""
+        eps = self.endpoints[link]
+        for row, frame in zip(rows, frames, strict=True):
             ep = eps[row]
             if ep is None:
                 continue
             if ep.fast:
                 try:
-                    ep.sendto(frame, ep.remote)
+                    ep.sendto(frame if isinstance(frame, bytes) else b"".join(frame), ep.remote)
                 except OSError:
                     pass  # UDP may drop (ECONNREFUSED, full buffer): so do we
-            else:
+            elif isinstance(frame, bytes):
                 ep.send(frame)
-        self.prof["send"] += time.perf_counter() - t0
-        self.sent_by_stream[link, k] += len(frames)
+            else:
+                for f in frame:  # faults and tlogs act per frame
+                    ep.send(f)
+
+    def _send_stream(self, link: int, k: int, idx: np.ndarray, boot_ms: int) -> None:
+        """Pack and send one message for the vehicles idx at once (heartbeats, requests)."""
+        self._send_rows(link, idx.tolist(), self._pack_stream(link, k, idx, boot_ms))
 
     # -- services the autopilots use ----------------------------------------------------------
     def send(self, ep: Endpoint, msg) -> None:
