@@ -12,9 +12,11 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
                 neighbour counts x rate; the GCS's own all-states subscription on top)
   shape error   truth at the end of the hold (distance to S, relative)
 
-Formations: N = 8 is the paper's (configs/paper8.yaml); other N are seeded generic formations
-(points jittered on a grid, neighbours = the 6 nearest) written as formation files and designed
-by the formation engine. The machine is shared: numbers are indicative, rerun to compare.
+Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/rand_n<N>.yaml when
+shipped, else a seeded generic formation (points jittered on a grid, neighbours = the 10 nearest)
+written as a formation file; all designed by the formation engine (once per N). h is the
+design's, capped at 1.5 / lambda_max(KL) so the fastest off-shape mode stays damped with the
+vehicles' 0.3 s lag. The machine is shared: numbers are indicative, rerun to compare.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def generic_formation(n: int, seed: int, path: Path) -> Path:
-    """A seeded generic 2D formation file: jittered grid points, edges to the 6 nearest."""
+    """A seeded generic 2D formation file: jittered grid points, edges to the 10 nearest."""
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n)))
     pts = np.array([(i % side, i // side) for i in range(n)], float)
@@ -50,24 +52,35 @@ def generic_formation(n: int, seed: int, path: Path) -> Path:
     d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
     edges = set()
     for i in range(n):
-        for j in np.argsort(d[i])[1:7]:
+        for j in np.argsort(d[i])[1:11]:
             edges.add((min(i, int(j)) + 1, max(i, int(j)) + 1))
     path.write_text(json.dumps({  # JSON is YAML: a formation file (docs/formation.md)
         "name": f"generic{n}", "dimension": 2,
         "reference": [[round(float(x), 4), round(float(y), 4)] for x, y in pts],
         "edges": sorted([list(e) for e in edges]),
+        "modes": {"hold": {"preset": "hold"}},
     }))
     return path
 
 
-def _swarm_file(d: Path, n: int, formation: Path, rate: float) -> Path:
-    cfg = d / f"bench{n}.yaml"
+def _scale(formation: Path) -> float:
+    """Metres per p* unit so that the median nearest-neighbour distance is 4 m."""
+    from swarmctl.config import read_yaml
+
+    ref = np.asarray(read_yaml(formation)["reference"], dtype=float)
+    d = np.linalg.norm(ref[:, None] - ref[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return float(4.0 / np.median(d.min(axis=1)))
+
+
+def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float) -> Path:
+    cfg = d / f"bench{n}-{rate:g}.yaml"
     stale = max(0.5, 5.0 / rate)
     cfg.write_text(
-        f"name: bench{n}\nformation: {formation}\nscale: 4.0\n"
+        f"name: bench{n}\nformation: {formation}\nscale: {_scale(formation):.4g}\n"
         f"vehicles: {{altitude: 3.0, speed_limit: 3.0, geofence_radius: 1000, "
         f"scatter: {{radius: 1.5, min_separation: 1.0, seed: {n}}}}}\n"
-        f"control: {{rate_hz: {rate:g}, stale_after: {stale:g}, "
+        f"control: {{h: {h:.6g}, rate_hz: {rate:g}, stale_after: {stale:g}, "
         f"activation_margin: {max(0.3, 10.0 / rate):g}}}\n")
     return cfg
 
@@ -113,19 +126,24 @@ def _percentiles(x: np.ndarray) -> tuple[float, float]:
     return float(np.percentile(x, 50)), float(np.percentile(x, 99))
 
 
-def bench_one(n: int, rate: float, hold: float, workdir: Path) -> dict:
+def bench_formation(n: int, workdir: Path) -> Path:
+    shipped = ROOT / "configs" / "bench" / f"rand_n{n}.yaml"
+    if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
+        return ROOT / "configs" / "paper8.yaml"
+    if shipped.is_file():
+        return shipped
+    return generic_formation(n, seed=n, path=workdir / f"generic{n}.yaml")
+
+
+def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
+              design: dict) -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
-    if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
-        formation = ROOT / "configs" / "paper8.yaml"
-    else:
-        formation = generic_formation(n, seed=n, path=workdir / f"generic{n}.yaml")
-    cfg = _swarm_file(workdir, n, formation, rate)
-    run_dir = workdir / f"run{n}"
-    t_design = time.monotonic()
-    plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir)
-    design_s = time.monotonic() - t_design
+    h = min(float(design["gain"]["h"]), 1.5 / float(design["stress"]["lambda_max"]))
+    cfg = _swarm_file(workdir, n, formation, rate, h)
+    run_dir = workdir / f"run{n}-{rate:g}"
+    plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design)
     sampler = _Sampler(RunLayout(run_dir).run_json)
     sampler.start()
     t0 = time.time()
@@ -183,7 +201,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path) -> dict:
     j50, j99 = _percentiles(late_a * 1e3)
     mean = lambda xs: float(np.mean(xs)) if xs else float("nan")
     return {
-        "n": n, "rate": rate, "exit": code, "design_s": round(design_s, 2),
+        "n": n, "rate": rate, "h": round(h, 4), "exit": code,
         "startup_alive_s": round(max(alive_t) - t0, 2) if alive_t else None,
         "startup_airborne_s": round(form[0] - t0, 2) if form else None,
         "latency_ms": (round(p50, 3), round(p99, 3)), "jitter_ms": (round(j50, 3), round(j99, 3)),
@@ -208,10 +226,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
           f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8}", flush=True)
+    from swarmctl.launch import compute_design
+
     for n in sizes:
+        formation = bench_formation(n, base)
+        t = time.monotonic()
+        design = compute_design(formation)
+        print(f"  N={n}: {formation.name} designed in {time.monotonic() - t:.1f} s "
+              f"({design['stress']['route']} route, margin {design['stress']['margin']:.3g}, "
+              f"lambda_max {design['stress']['lambda_max']:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
         for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
-            res = bench_one(n, r, args.hold, base)
+            res = bench_one(n, r, args.hold, base, formation, design)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
