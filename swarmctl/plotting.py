@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from swarmctl.errors import SwarmctlError
 
@@ -117,8 +118,16 @@ def plot_trajectories(
     ax.set_ylabel("y [m]")
     if m == 3:
         ax.set_zlabel("z [m]")
+        # equal scale on the three axes, but no axis thinner than half the widest (readable)
         lo, hi = traj.min(axis=(0, 1)), traj.max(axis=(0, 1))
-        ax.set_box_aspect(np.maximum(hi - lo, 1e-9 + 0.05 * (hi - lo).max()))
+        half = np.maximum(hi - lo, 0.5 * (hi - lo).max() + 1e-9) / 2
+        mid = (hi + lo) / 2
+        ax.set_xlim(mid[0] - half[0], mid[0] + half[0])
+        ax.set_ylim(mid[1] - half[1], mid[1] + half[1])
+        ax.set_zlim(mid[2] - half[2], mid[2] + half[2])
+        ax.set_box_aspect(half)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_major_locator(MaxNLocator(5))
     else:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, lw=0.3, alpha=0.5)

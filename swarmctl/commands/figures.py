@@ -8,6 +8,7 @@ its caption says over the caption's time span. All are exact (expm) solutions of
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,8 +18,10 @@ import numpy as np
 from swarmctl.commands.simulate import (
     SimulateError,
     load_scenario,
+    scenario,
     summarize,
 )
+from swarmctl.errors import SwarmctlError
 from swarmctl.formation.simulate import sample_times, simulate_exact
 from swarmctl.plotting import plot_trajectories
 
@@ -110,31 +113,59 @@ FIGURES: tuple[FigureSpec, ...] = (
 )
 
 
-def figure_3d() -> FigureSpec | None:
-    """The 3D figure on the first 3D formation file with a consensus-like mode, if any."""
+# Used only when configs/ holds no 3D formation file with modes: six agents on an octahedron
+# (complete graph, universally rigid), flying a helix (rotation about z while climbing).
+BUILTIN_3D = "(built-in octahedron)"
+OCTAHEDRON = {
+    "name": "octahedron",
+    "description": "built-in 3D example of swarmctl figures",
+    "dimension": 3,
+    "reference": [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.2]],
+    "edges": [[i, j] for i in range(1, 7) for j in range(i + 1, 7)],
+    "modes": {"helix": {"kappa": {"rz": 1, "t3": 0.3}, "description": "spin about z, climb"}},
+}
+MODES_3D = ("helix", "coverage", "escort", "consensus")
+
+
+@functools.lru_cache(maxsize=1)
+def _builtin_3d():
+    from swarmctl.config.formation import parse_formation
+    from swarmctl.formation.design import design_formation
+
+    cfg = parse_formation(OCTAHEDRON, BUILTIN_3D)
+    return cfg, design_formation(cfg)
+
+
+def figure_3d() -> FigureSpec:
+    """The 3D figure: on the first 3D formation file of configs/ with modes, else built-in."""
     from swarmctl.config.formation import load_formation
 
     for path in sorted(CONFIGS.glob("*.yaml")):
         try:
             cfg = load_formation(path)
-        except Exception:  # noqa: BLE001 - not a formation file (swarm runs, missions)
+        except SwarmctlError:  # not a formation file (swarm runs, missions)
             continue
         if cfg.dimension != 3 or not cfg.modes:
             continue
         modes = list(cfg.modes)
-        mode = next((m for m in ("coverage", "escort", "consensus") if m in modes), modes[0])
-        return FigureSpec(
-            "aff3d",
-            path.name,
-            mode,
-            200.0,
-            scale=0.02,
-            init="scattered",
-            seed=5,
-            spread=1.0,
-            caption=f"3D: {cfg.name}, mode {mode}: crosses t = 0, dots t = 200 s",
-        )
-    return None
+        mode = next((m for m in MODES_3D if m in modes), modes[0])
+        config, name = path.name, cfg.name
+        break
+    else:
+        config, name, mode = BUILTIN_3D, OCTAHEDRON["name"], "helix"
+    eye = tuple(map(tuple, np.eye(3)))
+    return FigureSpec(
+        "aff3d",
+        config,
+        mode,
+        200.0,
+        scale=0.03,
+        start=eye,
+        offset=(0.0, 0.0, 0.0),
+        noise=0.15,
+        seed=5,
+        caption=f"3D: {name}, mode {mode}: crosses t = 0, dots t = 200 s",
+    )
 
 
 def render(spec: FigureSpec, out_dir: Path, time_factor: float = 1.0, samples: int = 1000):
@@ -142,7 +173,10 @@ def render(spec: FigureSpec, out_dir: Path, time_factor: float = 1.0, samples: i
     # a shorter run (smoke tests) keeps the picture: time shrinks, kappa grows by the same factor
     duration = spec.duration * time_factor
     scale = spec.scale / time_factor
-    sc = load_scenario(CONFIGS / spec.config, spec.mode, h=spec.h, scale=scale)
+    if spec.config == BUILTIN_3D:
+        sc = scenario(*_builtin_3d(), spec.mode, h=spec.h, scale=scale)
+    else:
+        sc = load_scenario(CONFIGS / spec.config, spec.mode, h=spec.h, scale=scale)
     P0 = spec.initial(sc.reference)
     times = sample_times(duration, samples=samples)
     tr = simulate_exact(sc.A, P0, times)
@@ -184,9 +218,7 @@ def run(args: argparse.Namespace) -> int:
     if not (0 < args.time_factor <= 1.0):
         raise SimulateError(f"--time-factor must be in (0, 1], got {args.time_factor}")
     specs = list(FIGURES)
-    spec3d = figure_3d()
-    if spec3d is not None:
-        specs.append(spec3d)
+    specs.append(figure_3d())
     if args.only:
         known = {s.key for s in specs}
         unknown = [k for k in args.only if k not in known]
@@ -205,6 +237,4 @@ def run(args: argparse.Namespace) -> int:
             f"{v['size_growth']:.3g}, max speed {v['speed_max']:.3g} m/s, slowest agent "
             f"{v['slowest']} ({v['slowest_speed']:.2g} m/s) [{time.perf_counter() - t0:.1f} s]"
         )
-    if spec3d is None and not args.only:
-        print("aff3d: skipped, no 3D formation file with modes in configs/")
     return 0

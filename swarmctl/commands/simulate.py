@@ -80,24 +80,31 @@ def load_scenario(
     """Design `config` and build the closed loop of `mode` at gain h and overall scale kappa."""
     path = Path(config)
     cfg = _config(str(path), _mtime(path))  # cheap: check the request before designing
+    _check_request(cfg, str(config), mode, h, scale)
+    cfg, design = design_of(path)
+    return scenario(cfg, design, mode, h, scale)
+
+
+def _check_request(cfg, where: str, mode: str, h: float | None, scale: float) -> None:
     modes = list(cfg.modes)
     if mode not in modes:
         raise SimulateError(
-            f"formation {cfg.name!r} ({config}) has no mode {mode!r}; "
+            f"formation {cfg.name!r} ({where}) has no mode {mode!r}; "
             f"choose one of: {', '.join(modes) or '(none defined)'}"
         )
     if h is not None and not (math.isfinite(h) and h > 0):
         raise SimulateError(f"--h must be a positive gain, got {h}")
     if not math.isfinite(scale) or scale == 0:
         raise SimulateError(f"--scale must be a non-zero finite number, got {scale}")
-    cfg, design = design_of(path)
-    field = design.mode_field(mode)
-    Lmu = np.asarray(design.lmu(field), dtype=float)
-    # closed_loop = -h_d K L + Lmu at the design's gain: recover K L to re-gain and re-scale
-    KL = (Lmu - np.asarray(design.closed_loop(field), dtype=float)) / design.h
-    gain = design.h if h is None else h
+
+
+def scenario(cfg, design, mode: str, h: float | None = None, scale: float = 1.0) -> Scenario:
+    """The closed loop A = -h K L + kappa Lmu(field of `mode`) of a designed formation."""
+    _check_request(cfg, cfg.source, mode, h, scale)
+    field = design.mode_field(mode).scaled(scale)  # Lmu is linear in the field
+    gain = float(design.h if h is None else h)
     try:
-        h_crit = float(design.stability(field.scaled(scale)).h_critical)
+        h_crit = float(design.stability(field).h_critical)
     except Exception:  # noqa: BLE001 - a diagnostic only; the simulation does not depend on it
         h_crit = None
     return Scenario(
@@ -105,9 +112,9 @@ def load_scenario(
         mode=mode,
         reference=np.asarray(cfg.reference, dtype=float),
         edges=tuple((int(i), int(j)) for i, j in cfg.edges),
-        A=-gain * KL + scale * Lmu,
-        Lmu=scale * Lmu,
-        h=float(gain),
+        A=np.asarray(design.closed_loop(field, h=gain), dtype=float),
+        Lmu=np.asarray(design.lmu(field), dtype=float),
+        h=gain,
         scale=float(scale),
         h_critical=h_crit,
     )

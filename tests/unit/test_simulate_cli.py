@@ -204,7 +204,7 @@ def test_figures_command_writes_every_png(tmp_path, capsys):
         main(["figures", "--out", str(tmp_path), "--time-factor", "0.05", "--samples", "60"]) == 0
     )
     out = capsys.readouterr().out
-    for key in ("aff1", "aff2", "aff3", "aff4"):
+    for key in ("aff1", "aff2", "aff3", "aff4", "aff3d"):
         assert f"{key}: {tmp_path / key}.png" in out
         _png(tmp_path / f"{key}.png")
     lines = {line.split(":")[0]: line for line in out.splitlines()}
@@ -213,9 +213,7 @@ def test_figures_command_writes_every_png(tmp_path, capsys):
     assert "slowest agent 4 " in lines["aff4"] or "slowest agent 8 " in lines["aff4"]
     assert float(lines["aff2"].split("size x")[1].split(",")[0]) > 5
     assert float(lines["aff1"].split("size x")[1].split(",")[0]) < 0.5
-    if (tmp_path / "aff3d.png").exists():
-        _png(tmp_path / "aff3d.png")
-    else:
-        assert "aff3d: skipped" in out
+    _png(tmp_path / "aff3d.png")
+    assert "shape error" in lines["aff3d"]
     assert main(["figures", "--out", str(tmp_path), "--only", "aff9"]) == 2
     assert "no such figure" in capsys.readouterr().err
