@@ -59,6 +59,11 @@ class GcsError(SwarmctlError):
     """A ground-station problem the user can fix (design file, bus endpoint, mission)."""
 
 
+def flown_h(config: SwarmConfig, design: dict[str, Any]) -> float:
+    """The gain h the agents fly: the config's control.h, else the design's recommendation."""
+    return float(config.control.h if config.control.h is not None else design["gain"]["h"])
+
+
 def formation_size(P: np.ndarray) -> float:
     """RMS distance of the agents to their centroid (m): sqrt(1/n sum_i |p_i - p_bar|^2)."""
     P = np.asarray(P, dtype=float)
@@ -107,7 +112,7 @@ class GroundStation:
     drops: DropCounter = field(default_factory=DropCounter)
 
     def __post_init__(self) -> None:
-        self.book = ModeBook(self.design, self.config.kappa)
+        self.book = ModeBook(self.design, self.config.kappa, h=flown_h(self.config, self.design))
         self.keys = SwarmKeys(self.config.name)
         n = int(self.design["n"])
         self.agents = {i: AgentView(i) for i in range(1, n + 1)}

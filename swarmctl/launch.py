@@ -137,7 +137,9 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     else:
         mission = load_mission(mpath)
         msource = str(mpath)
-    book = ModeBook(design, config.kappa)
+    from swarmctl.gcs import flown_h
+
+    book = ModeBook(design, config.kappa, h=flown_h(config, design))
     check_mission(mission, book, msource)
     n = int(design["n"])
     sc = config.vehicles.scatter

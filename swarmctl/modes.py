@@ -54,10 +54,60 @@ def activation_time(now: float, period: float, margin: float) -> float:
     return k * period - 1e-3 * period
 
 
-class ModeBook:
-    """Resolves mode names and parameters against one design document (docs/design-json.md)."""
+def row_matrices(design: Mapping[str, Any]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """K L and the basis Lmu_c (n x n) assembled from the agents' rows (what they fly):
+    (KL)_ij = -k_i w_ij, (KL)_ii = k_i sum_j w_ij;
+    (Lmu_c)_ij = -mu^c_ij, (Lmu_c)_ii = sum_j mu^c_ij."""
+    n = int(design["n"])
+    KL = np.zeros((n, n))
+    basis: dict[str, np.ndarray] = {}
+    for row in design["agents"]:
+        i = int(row["id"]) - 1
+        for k, j in enumerate(row["neighbours"]):
+            KL[i, j - 1] -= row["k"] * row["weights"][k]
+            KL[i, i] += row["k"] * row["weights"][k]
+            for name, values in row["mu"].items():
+                M = basis.setdefault(name, np.zeros((n, n)))
+                M[i, j - 1] -= values[k]
+                M[i, i] += values[k]
+    return KL, basis
 
-    def __init__(self, design: Mapping[str, Any], kappa: float = 1.0) -> None:
+
+def off_shape_abscissa(design: Mapping[str, Any], h: float, field: Field,
+                       cache: dict | None = None) -> float:
+    """max Re eig(U_perp^T (-h K L + Lmu(T, t)) U_perp): < 0 iff the shape is kept (notes §6).
+
+    U_perp spans the complement of span[p*, 1]; S is invariant, so this quotient block decides.
+    """
+    cache = {} if cache is None else cache
+    if "KL" not in cache:
+        cache["KL"], cache["basis"] = row_matrices(design)
+        ref = np.asarray(design["reference"], dtype=float)
+        pbar = np.hstack([ref, np.ones((ref.shape[0], 1))])
+        q, _ = np.linalg.qr(pbar, mode="complete")
+        cache["U"] = q[:, pbar.shape[1]:]
+    m = len(field.t)
+    A = -h * cache["KL"]
+    for a in range(m):
+        A = A + field.t[a] * cache["basis"][f"t{a + 1}"]
+        for b in range(m):
+            A = A + field.T[a][b] * cache["basis"][f"E{a + 1}{b + 1}"]
+    U = cache["U"]
+    return float(np.linalg.eigvals(U.T @ A @ U).real.max())
+
+
+class ModeBook:
+    """Resolves mode names and parameters against one design document (docs/design-json.md).
+
+    With `h` (the gain the agents fly), `resolve` also refuses fields whose off-shape dynamics
+    would not be stable at that h: such a mode would tear the formation apart.
+    """
+
+    def __init__(self, design: Mapping[str, Any], kappa: float = 1.0,
+                 h: float | None = None) -> None:
+        self.design = design
+        self.flown_h = h
+        self._cache: dict = {}
         self.m = int(design["dimension"])
         self.n = int(design["n"])
         ref = np.asarray(design["reference"], dtype=float)
@@ -127,8 +177,21 @@ class ModeBook:
             raise ModeError(f"mode {name!r}: bad parameter: {exc}") from None
         T = scale * np.asarray(f.T, dtype=float)
         t = scale * np.asarray(f.t, dtype=float)
-        return Field(name, tuple(tuple(float(v) for v in row) for row in T),
-                     tuple(float(v) for v in t))
+        out = Field(name, tuple(tuple(float(v) for v in row) for row in T),
+                    tuple(float(v) for v in t))
+        if self.flown_h is not None and "agents" in self.design and name != FORM:
+            a = off_shape_abscissa(self.design, self.flown_h, out, self._cache)
+            if a >= -1e-9:
+                raise ModeError(
+                    f"mode {name!r} with {_fmt(params, scale)} is unstable at the swarm's "
+                    f"h = {self.flown_h:g} (off-shape abscissa {a:+.3g} >= 0): the formation "
+                    "would lose its shape; lower its rate/omega/kappa or raise control.h")
+        return out
+
+
+def _fmt(params: Mapping[str, float], kappa: float) -> str:
+    items = [f"{k}={v:g}" for k, v in params.items()] + [f"kappa={kappa:g}"]
+    return ", ".join(items)
 
 
 def _motion_names(m: int) -> list[str]:

@@ -40,7 +40,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         path = Path(args.mission) if args.mission else config.mission
         mission, source = load_mission(path), str(path)
-    check_mission(mission, ModeBook(design, config.kappa), source)
+    from swarmctl.gcs import flown_h
+
+    check_mission(mission, ModeBook(design, config.kappa, h=flown_h(config, design)), source)
     listen = tuple(args.listen) or ((config.bus.hub,) if config.bus.hub else ())
     connect = tuple(args.connect) or config.bus.connect
     mode = args.bus_mode or ("client" if config.bus.mode == "client" and connect else "peer")

@@ -82,3 +82,37 @@ def test_activation_is_an_aligned_tick_at_least_margin_ahead(now, period, margin
     assert 0 < k * period - at < 0.01 * period  # unambiguous: a hair before one tick
     assert k * period >= now + margin - 1e-6
     assert (k - 1) * period < now + margin + 1e-6  # and the first such tick
+
+
+@pytest.fixture(scope="module")
+def real_design():
+    from tests.e2e._swarm_design import PAPER8, e1_available, stand_in_design
+
+    if e1_available():
+        from swarmctl.launch import compute_design
+
+        return compute_design(PAPER8)
+    return stand_in_design()
+
+
+def test_stability_from_the_rows_matches_the_design(real_design):
+    from swarmctl.modes import Field, off_shape_abscissa
+
+    h = float(real_design["gain"]["h"])
+    per_mode = real_design["gain"].get("per_mode", {})
+    cache: dict = {}
+    for name, spec in real_design["modes"].items():
+        f = Field(name, tuple(map(tuple, spec["T"])), tuple(spec["t"]))
+        a = off_shape_abscissa(real_design, h, f, cache)
+        assert a < 0, name  # the design's h keeps every file mode
+        if name in per_mode:
+            assert a == pytest.approx(per_mode[name]["off_shape_abscissa"], rel=1e-6, abs=1e-9)
+
+
+def test_unstable_parameters_are_refused_at_the_flown_h(real_design):
+    book = ModeBook(real_design, 1.0, h=1.0)
+    book.resolve("consensus", {"rate": 0.05})
+    with pytest.raises(ModeError) as info:
+        book.resolve("consensus", {"rate": 200.0})
+    msg = str(info.value)
+    assert "unstable" in msg and "h = 1" in msg and "rate=200" in msg and "raise control.h" in msg
