@@ -10,6 +10,7 @@ statuses. Figures reuse swarmctl/plotting.py (the paper's style):
   plots/shape_error.png    shape error e(p) (distance to the affine set S, relative) vs time
   plots/speed.png          every agent's horizontal speed vs time with the speed limit
   plots/size.png           formation size (RMS distance to the centroid) vs time
+  plots/timeline.png       the mode timeline: |T|, |t| of the published field and the command
 Every series plot carries the mode timeline as shaded bands.
 """
 
@@ -94,6 +95,18 @@ def flying_window(data: RunData) -> tuple[int, int]:
     return start, end
 
 
+def mode_timeline(data: RunData, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frobenius norm of T, norm of t and the command of the active mode at each sample."""
+    T_norm, t_norm, command = np.zeros(len(rel)), np.zeros(len(rel)), np.zeros(len(rel))
+    codes = {"fly": 0.0, "hold": 1.0, "land": 2.0}
+    for e in sorted((e for e in data.events if e["kind"] == "mode"), key=lambda e: e["seq"]):
+        k = int(np.searchsorted(rel, e["activate_at"] - data.t0))
+        T_norm[k:] = float(np.linalg.norm(e["field_T"]))
+        t_norm[k:] = float(np.linalg.norm(e["field_t"]))
+        command[k:] = codes.get(e["command"], np.nan)
+    return T_norm, t_norm, command
+
+
 def write_plots(data: RunData) -> list[Path]:
     from swarmctl.plotting import plot_series, plot_trajectories
 
@@ -135,6 +148,13 @@ def write_plots(data: RunData) -> list[Path]:
                              title="agent speeds vs time"))
     paths.append(plot_series(out_dir / "size.png", rel, {"size": size_series(data)},
                              "RMS radius [m]", bands=bands, title="formation size vs time"))
+    T_norm, t_norm, command = mode_timeline(data, rel)
+    paths.append(plot_series(out_dir / "timeline.png", rel,
+                             {"|T| (rotation/scaling rate)": T_norm,
+                              "|t| (translation rate)": t_norm,
+                              "command (0 fly, 1 hold, 2 land)": command},
+                             "1/s  |  command", bands=bands,
+                             title="mode timeline: published field and command (at activation)"))
     return paths
 
 
