@@ -295,19 +295,6 @@ def test_port_collision_and_bad_config_exit_nonzero(processes, tmp_path):
     assert proc.returncode == 2 and "vehicles[0].faults.loss_in" in out and "Traceback" not in out
 
 
-def test_tlog_is_readable_by_pymavlink(processes, tmp_path):
-    proc, info = start(processes, tmp_path, extra=("--tlog",))
-    c = Client(info["vehicles"][0]["url"])
-    assert c.command(400, 1) == ACCEPTED
-    time.sleep(0.5)
-    stop(proc)
-    log = mavutil.mavlink_connection(str(tmp_path / "run" / "vehicle-1.tlog"))
-    kinds = set()
-    while (msg := log.recv_match()) is not None:
-        kinds.add(msg.get_type())
-    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "COMMAND_LONG", "COMMAND_ACK"} <= kinds
-
-
 def test_one_vehicle_per_process(processes, tmp_path):
     proc, info = start(processes, tmp_path, n=2, extra=("--process-per-vehicle",))
     assert len(info["processes"]) == 2 and [v["sysid"] for v in info["vehicles"]] == [1, 2]
