@@ -15,6 +15,7 @@ the transitions. Records go to <run_dir>/gcs/ (see swarmctl/runrecord.py).
 from __future__ import annotations
 
 import json
+import os
 import queue
 import signal
 import sys
@@ -36,7 +37,6 @@ from swarmctl.bus.codec import (
     Phase,
     Reply,
     RequestKind,
-    StateFlags,
     decode_request,
     decode_state,
     decode_status,
@@ -219,16 +219,20 @@ class GroundStation:
             return
         ok, message = True, ""
         try:
+            if req.kind in (RequestKind.MODE, RequestKind.HOLD) and self.landing:
+                raise ModeError("the swarm is landing; a new mode or hold cannot be set "
+                                "(take off again with a new run)")
             if req.kind == RequestKind.MODE:
                 self.switch(req.name, dict(req.params), FLY, reason="operator request")
-                self.runner_hold_manual(req.name)
+                self._operator_override(req.name)
                 message = f"mode {req.name!r} (seq {self.mode.seq}) at {self.mode.activate_at:.2f}"
+                message += self.speed_note()
             elif req.kind == RequestKind.LAND:
                 self.land("operator request")
                 message = "landing every agent"
             elif req.kind == RequestKind.HOLD:
                 self.switch(self.mode_field.name, None, HOLD, reason="operator request")
-                self.runner_hold_manual("hold")
+                self._operator_override("hold")
                 message = "holding"
             elif req.kind == RequestKind.GET_MODE:
                 message = self.mode.name
@@ -242,13 +246,29 @@ class GroundStation:
         query.reply(self.keys.gcs_request,
                     encode(Reply(req.seq, time.time(), ok, message, self.mode)))
 
-    def runner_hold_manual(self, what: str) -> None:
+    def _operator_override(self, what: str) -> None:
         """An operator's mode/hold overrides the mission: it stops advancing (until land)."""
         if not self.runner.finished:
             self.recorder.event("phase", previous=self.runner.phase.name if self.runner.phase
                                 else None, phase=f"manual-{what}", reason="operator request")
             self.runner.aborted = True
             self.manual = True
+
+    def speed_note(self) -> str:
+        """A warning when the new field would exceed the speed limit at the current formation:
+        per-agent clipping distorts the shape (a lower kappa scales the whole swarm instead)."""
+        P, _ = self.positions()
+        if P is None or "agents" not in self.design:
+            return ""
+        v = self.book.predicted_velocities(self.mode_field, P)
+        speed = np.linalg.norm(v, axis=1)
+        limit = self.config.vehicles.speed_limit
+        fast = [i + 1 for i in np.flatnonzero(speed > limit)]
+        if not fast:
+            return ""
+        return (f"; note: agent(s) {', '.join(map(str, fast))} would need up to "
+                f"{speed.max():.1f} m/s > the {limit:g} m/s limit at the current size: clipping "
+                "distorts the shape; lower kappa")
 
     def land(self, reason: str) -> None:
         with self.lock:
@@ -405,7 +425,7 @@ class GroundStation:
                                     mission=self.mission.name)
                 if ready_file is not None:
                     ready_file.write_text(json.dumps({"listen": list(self.options.listen),
-                                                      "pid": _pid()}) + "\n")
+                                                      "pid": os.getpid()}) + "\n")
                 print(f"GCS READY {json.dumps({'listen': list(self.options.listen)})}",
                       flush=True)
                 self.apply(self.runner.start(time.time()))
@@ -429,12 +449,3 @@ class GroundStation:
                 self.session = None
         return 0
 
-
-def _pid() -> int:
-    import os
-
-    return os.getpid()
-
-
-def is_airborne(state: AgentState | None) -> bool:
-    return state is not None and bool(state.flags & StateFlags.AIRBORNE)

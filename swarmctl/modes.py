@@ -117,6 +117,16 @@ class ModeBook:
         self.per_mode_gain: Mapping[str, Any] = design.get("gain", {}).get("per_mode", {})
         self.h = float(design.get("gain", {}).get("h", 1.0))
 
+    def predicted_velocities(self, field: Field, P: np.ndarray) -> np.ndarray:
+        """Lmu(T, t) P: what the field commands at positions P (n x m) once on the shape."""
+        if "KL" not in self._cache:
+            off_shape_abscissa(self.design, 1.0, field, self._cache)
+        L = sum(field.t[a] * self._cache["basis"][f"t{a + 1}"] for a in range(self.m))
+        for a in range(self.m):
+            for b in range(self.m):
+                L = L + field.T[a][b] * self._cache["basis"][f"E{a + 1}{b + 1}"]
+        return np.asarray(L) @ np.asarray(P, dtype=float)
+
     def names(self) -> list[str]:
         from swarmctl.formation.motion import PRESETS, motion_names
 

@@ -135,3 +135,32 @@ def test_mismatched_state_key_is_dropped(gcs):
     gcs._on_state(SimpleNamespace(payload=encode(st), key_expr=gcs.keys.state(5)))
     gcs._on_state(SimpleNamespace(payload=b"xx", key_expr=gcs.keys.state(5)))
     assert gcs.agents[2].state is None and gcs.drops.total == 2
+
+
+def test_no_mode_or_hold_once_landing(gcs):
+    ask(gcs, RequestKind.LAND)
+    for kind in (RequestKind.MODE, RequestKind.HOLD):
+        r = ask(gcs, kind, "consensus")
+        assert not r.ok and "landing" in r.message
+    assert gcs.mode.command == Command.LAND
+
+
+def test_too_fast_mode_is_accepted_with_a_clipping_note(tmp_path):
+    from tests.e2e._swarm_design import stand_in_design
+
+    design = stand_in_design()
+    (tmp_path / "f.yaml").write_text("name: f\n")
+    cfg = parse_swarm({"name": "t", "formation": "f.yaml", "control": {"h": 2.0},
+                       "vehicles": {"speed_limit": 1.0}}, str(tmp_path / "s.yaml"))
+    g = GroundStation(cfg, design, parse_mission(MISSION, "m.yaml"),
+                      GcsOptions(run_dir=tmp_path / "run"))
+    try:
+        for i in range(1, 9):
+            _feed(g, i)  # the reference at 4 m per unit
+        r = ask(g, RequestKind.MODE, "escort", agent=2.0, omega=0.1)
+        assert r.ok and "note" not in r.message  # <= 0.1 rad/s * 9 m < 1 m/s
+        r = ask(g, RequestKind.MODE, "escort", agent=2.0, omega=0.5)
+        assert r.ok and "note: agent(s)" in r.message and "1 m/s limit" in r.message
+        assert "4" in r.message.split("agent(s)")[1].split("would")[0]  # the farthest from 2
+    finally:
+        g.recorder.close()
