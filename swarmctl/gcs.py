@@ -310,7 +310,9 @@ class GroundStation:
             if done or (v.seen_alive and not v.alive and self.landing):
                 landed += 1
             gone = v.seen_alive and not v.alive
-            silent = st is not None and not fresh
+            # Silence counts only in flight: while processes start on a loaded host statuses
+            # can pause for seconds; a dead process is caught by its liveliness token anyway.
+            silent = st is not None and not fresh and st.phase in AIRBORNE_PHASES
             if (gone or silent) and not done and not self.landing:
                 if not v.lost:
                     v.lost = True
