@@ -243,10 +243,11 @@ class _History:
 
 
 def _step_size(A: Matrix, variant: Variant, times: np.ndarray) -> float:
-    """RK4 step: h rho(A) <= 1 (stable, accurate), aligned to the control period, the delay or
-    else the sample spacing (so that samples fall on steps)."""
+    """RK4 step: h rho(A) <= 1.5 (stable), aligned to the control period, the delay or else the
+    sample spacing (so that samples fall on steps)."""
     span = float(times[-1])
-    h = variant.step or min(0.1, 1.0 / max(spectral_bound(A), 1e-9), span / 10 if span else 0.1)
+    # RK4 is stable for |h lambda| <= 2 anywhere in the left half-plane; rho <= the norm bound
+    h = variant.step or min(0.1, 1.5 / max(spectral_bound(A), 1e-9), span / 10 if span else 0.1)
     if variant.lag is not None and variant.step is None:
         h = min(h, variant.lag / 10)
     gaps = np.diff(times)
