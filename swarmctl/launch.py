@@ -169,8 +169,10 @@ def agent_settings(plan: RunPlan, i: int):
         plan.hub,)
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
+        # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
         vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
-                              sysid=i),
+                              sysid=i, heartbeat_timeout=10.0 + 0.2 * plan.n,
+                              command_timeout=3.0 + 0.05 * plan.n),
         bus=BusConfig(mode=cfg.bus.mode, connect=tuple(connect)),
         stale_after=c.stale_after, max_speed=v.speed_limit,
         altitude=v.altitude + v.altitude_step * (i - 1),
