@@ -459,13 +459,20 @@ class AgentRuntime:
         self.phase = Phase.WAITING_NEIGHBOURS
         presence = AgentPresence(self.session, self.keys)
         try:
-
-            deadline = time.monotonic() + self.s.neighbour_wait
+            start = time.monotonic()
+            deadline = start + self.s.neighbour_wait
+            next_report = start + 5.0
             missing = frozenset(self.s.row.neighbours)
             while missing and time.monotonic() < deadline:
                 self._check_stop()
                 missing = presence.wait_for(self.s.row.neighbours, 0.25)
+                self.stale_now = tuple(sorted(missing))  # reported in the status meanwhile
                 self._maybe_status()
+                if missing and time.monotonic() >= next_report:
+                    next_report += 5.0
+                    self.log(f"still waiting for neighbour(s) {sorted(missing)} "
+                             f"({time.monotonic() - start:.0f} s of {self.s.neighbour_wait:g})")
+            self.stale_now = ()
             if missing:
                 raise AgentError(
                     f"agent {self.s.id}: neighbour(s) {sorted(missing)} not present on swarm "
@@ -488,6 +495,11 @@ class AgentRuntime:
         rates = self.vehicle.request_telemetry(1.0 / self.s.control_period)
         self.vehicle.wait_until(lambda: self.vehicle.position is not None,
                                 self.s.vehicle.heartbeat_timeout, "a first position")
+        try:  # landed state tells a fresh start from a take-over in flight (agent restarted)
+            self.vehicle.wait_until(lambda: self.vehicle.landed_state is not None, 1.5,
+                                    "EXTENDED_SYS_STATE")
+        except LinkError:
+            self.log("no EXTENDED_SYS_STATE from the vehicle: assuming it is on the ground")
         self.log(f"vehicle {self.s.vehicle.url} ({self.s.vehicle.flavour}) up, home "
                  f"{_fmt(self.vehicle.home)}, telemetry rate requests {rates}")
 
@@ -511,19 +523,25 @@ class AgentRuntime:
         v = self.vehicle
         target = self.s.altitude
         home_z = v.home[2] if v.home else 0.0
-        if self.s.vehicle.flavour == "px4":
-            stream = lambda: (v.send_velocity(0.0, 0.0, 0.0), self._during_wait())
+        stream = lambda: (v.send_velocity(0.0, 0.0, 0.0), self._during_wait())
+
+        def climb() -> None:
+            vz = max(-1.0, min(self.s.max_speed, 1.5 * (target - v.position[2])))
+            v.send_velocity(0.0, 0.0, vz)
+            self._during_wait()
+
+        airborne = v.armed and not v.on_ground() and v.landed_state is not None
+        if airborne:  # a restarted agent over a flying vehicle: take over, do not take off
+            self.log(f"vehicle already airborne at {_fmt(v.position)}: taking over in flight")
+            v.set_offboard(during=stream)
+            v.wait_until(lambda: v.position[2] >= target - 0.5, self.s.takeoff_timeout,
+                         f"the climb to {target:g} m", during=climb, step=0.05)
+        elif self.s.vehicle.flavour == "px4":
             for _ in range(10):  # PX4 accepts OFFBOARD only while setpoints stream
                 v.send_velocity(0.0, 0.0, 0.0)
                 time.sleep(0.02)
             v.set_offboard(during=stream)
             v.arm(during=stream)
-
-            def climb() -> None:
-                vz = max(-1.0, min(self.s.max_speed, 1.5 * (target - v.position[2])))
-                v.send_velocity(0.0, 0.0, vz)
-                self._during_wait()
-
             v.wait_until(lambda: v.position[2] >= target - 0.5, self.s.takeoff_timeout,
                          f"the climb to {target:g} m", during=climb, step=0.05)
         else:

@@ -107,9 +107,10 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
                     and abs(s.position[1] - target[1]) < 0.3)
 
         wait_for(tracking, 30, "agent 1 to take its place in the moving square")
-        time.sleep(2.0)
-        recent = [s for s in states if s.t > time.time() - 1.5 and s.flags & 1]
-        vel = np.mean([s.velocity[:2] for s in recent], axis=0)
+        time.sleep(2.5)
+        recent = [s for s in states if s.t > time.time() - 2.0 and s.flags & 1]
+        a, b = recent[0], recent[-1]  # mean velocity over ~2 s, from the displacement
+        vel = (np.array(b.position[:2]) - np.array(a.position[:2])) / (b.t - a.t)
         assert vel[0] == pytest.approx(SPEED, rel=0.1) and abs(vel[1]) < 0.1, vel
 
         # neighbour 3 goes silent: hold within stale_after, then flight again when it is back
@@ -129,6 +130,14 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
         log = (tmp_path / "agent-1.log").read_text()
         assert "current mode from the GCS: 'translate' seq 7" in log
         assert "stop requested (signal)" in log and "exit: phase STOPPED" in log
+
+        # restarted over its flying vehicle, the agent takes over instead of taking off
+        statuses.clear()
+        agent = start_agent(processes, settings, tmp_path)
+        wait_for(lambda: statuses and statuses[-1].ticks > 10, 20, "the restarted agent flying")
+        assert "taking over in flight" in (tmp_path / "agent-1.log").read_text()
+        agent.send_signal(signal.SIGTERM)
+        assert agent.wait(timeout=15) == 0
     finally:
         fakes.close()
         for sub in subs:
