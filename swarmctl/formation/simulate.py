@@ -165,6 +165,8 @@ def simulate_exact(A: Matrix, P0: np.ndarray, times: np.ndarray) -> Trajectory:
     P(t_{k+1}) = expm(A (t_{k+1} - t_k)) P(t_k). Exact up to round-off for any n.
     """
     P0, times = _check(A, P0, times)
+    if not np.all(np.isfinite(A.data if scipy.sparse.issparse(A) else A)):
+        raise SimulationError("the closed-loop matrix contains NaN or infinity")
     Ad = A.toarray() if scipy.sparse.issparse(A) else np.asarray(A, dtype=float)
     gaps = np.diff(np.concatenate([[0.0], times]))
     cache: dict[float, np.ndarray] = {}
@@ -175,7 +177,13 @@ def simulate_exact(A: Matrix, P0: np.ndarray, times: np.ndarray) -> Trajectory:
             key = round(float(gap), 12)
             if key not in cache:
                 cache[key] = scipy.linalg.expm(Ad * gap)
-            P = cache[key] @ P
+            with np.errstate(over="ignore", invalid="ignore"):
+                P = cache[key] @ P
+            if not np.all(np.isfinite(P)):
+                raise SimulationError(
+                    f"the trajectory overflowed at t = {times[k]:.4g} s (an unstable or growing "
+                    f"mode); shorten the duration or lower the motion scale"
+                )
         positions[k] = P
     # V = A P for all samples in one product (n x n) @ (n x T m); sparse A stays sparse
     flat = positions.transpose(1, 0, 2).reshape(P0.shape[0], -1)

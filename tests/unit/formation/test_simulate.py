@@ -254,6 +254,8 @@ def test_divergence_is_reported_not_returned_as_nan():
     A = np.array([[-1.0]])
     with pytest.raises(SimulationError, match="diverged"):
         simulate(A, np.array([[1.0]]), [0.0, 5000.0], Variant(period=3.0))
+    with pytest.raises(SimulationError, match="overflowed"):
+        simulate_exact(np.array([[1.0]]), np.array([[1.0]]), [0.0, 500.0, 1000.0])
 
 
 def test_sparse_loop_is_accepted():
