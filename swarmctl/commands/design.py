@@ -26,8 +26,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from swarmctl.config.formation import load_formation
+    from swarmctl.formation.blas import single_threaded_blas
     from swarmctl.formation.design import design_formation
 
+    single_threaded_blas()
     config = load_formation(args.config)
     design = design_formation(config, h=args.h, route=args.route)
     if args.json or args.output:

@@ -76,11 +76,12 @@ def no_stress_error(fw: Framework, kind: str, t1: float | None = None,
                 f"fix the shape up to an affine map (not globally rigid; a Laplacian would have "
                 f"extra zero eigenvalues)")
     elif kind == "psd":
-        what = (f"not universally rigid: no positive semidefinite stress exists (best "
-                f"lambda_min = {t1:.4g} < 0); use route 'auto' to try diagonal gains")
+        lam = f" (best lambda_min = {t1:.4g} < 0 for a unit stress)" if t1 is not None else ""
+        what = (f"not universally rigid: no positive semidefinite stress exists{lam}; use "
+                f"route 'auto' to try diagonal gains")
     else:
-        what = (f"no stress with diagonal gains found (best margin {margin:.3g} <= 0; plain SDP "
-                f"lambda_min = {t1:.4g})")
+        what = (f"not universally rigid, and no diagonal gains found that make K L stable "
+                f"(best margin {margin:.3g} <= 0)")
     try:
         sets = suggest_edges(fw) if fw.n <= 120 else []
     except FormationError:

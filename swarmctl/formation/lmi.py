@@ -47,7 +47,7 @@ class _Data:
 
 
 def _terms(data: _Data, X: np.ndarray):
-    """(diag G projected, H_cc, diag G2 projected, tr X^-1, tr X^-2) or None if X is not PD."""
+    """(diag G, G o G, diag B^T U2 X^-2 U2^T B, tr X^-1, tr X^-2), or None if X is not PD."""
     try:
         cf = scipy.linalg.cho_factor(X, lower=True, check_finite=False)
     except np.linalg.LinAlgError:
@@ -60,9 +60,8 @@ def _terms(data: _Data, X: np.ndarray):
     YB = Y[:, t] - Y[:, h]  # Y B, n x |E|
     G = YB[t] - YB[h]  # B^T Y B
     dg2 = Y2[h, h] + Y2[t, t] - 2.0 * Y2[h, t]
-    N = data.N
-    Hcc = N.T @ ((G * G) @ N)
-    return N.T @ np.diag(G), Hcc, N.T @ dg2, float(np.trace(Xinv)), float((Xinv * Xinv).sum())
+    # edge-space quantities; the caller projects onto the stress space once for all LMIs
+    return np.diag(G).copy(), G * G, dg2, float(np.trace(Xinv)), float((Xinv * Xinv).sum())
 
 
 def _barrier(data: _Data, lmis: list[LMI], ball: bool, c: np.ndarray, s: float) -> float:
@@ -96,7 +95,7 @@ class BarrierResult:
 
 def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: float, *,
                   ball: bool, rel_tol: float = 1e-6, abs_tol: float = 1e-9,
-                  t0: float = 1.0, growth: float = 12.0, max_newton: int = 400,
+                  t0: float = 1.0, growth: float = 30.0, max_newton: int = 400,
                   stop=None) -> BarrierResult:
     """Minimise q*s subject to the LMIs (and |c| <= 1 if ball) from a strictly feasible start.
 
@@ -114,22 +113,23 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
             H = np.zeros((data.d + 1, data.d + 1))
             g[-1] = tb * q
             A = data.a_of(c)
-            ok = True
+            ne = data.N.shape[0]
+            ge, ge2, He = np.zeros(ne), np.zeros(ne), np.zeros((ne, ne))
             for L in lmis:
                 X = L.sigma * A + (L.beta * s + L.gamma) * np.eye(data.r)
                 terms = _terms(data, X)
                 if terms is None:
-                    ok = False
-                    break
-                dg, Hcc, dg2, tr1, tr2 = terms
-                g[:-1] -= L.sigma * dg
+                    raise FloatingPointError("left the feasible set (numerical trouble)")
+                dg, GG, dg2, tr1, tr2 = terms
+                ge -= L.sigma * dg
+                ge2 += L.sigma * L.beta * dg2
+                He += GG
                 g[-1] -= L.beta * tr1
-                H[:-1, :-1] += Hcc
-                H[:-1, -1] += L.sigma * L.beta * dg2
-                H[-1, :-1] += L.sigma * L.beta * dg2
                 H[-1, -1] += L.beta**2 * tr2
-            if not ok:
-                raise FloatingPointError("left the feasible set (numerical trouble)")
+            N = data.N
+            g[:-1] = N.T @ ge
+            H[:-1, :-1] = N.T @ (He @ N)
+            H[:-1, -1] = H[-1, :-1] = N.T @ ge2
             if ball:
                 qn = float(c @ c)
                 g[:-1] += 2.0 * c / (1.0 - qn)
@@ -142,7 +142,8 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
                 dz = -np.linalg.lstsq(H, g, rcond=None)[0]
             dec2 = float(-g @ dz)
             steps += 1
-            if dec2 / 2.0 < 1e-7:
+            # approximate centring is enough on a long-step path (tight only at the end)
+            if dec2 / 2.0 < 0.05:
                 break
             # backtracking line search on the centring objective
             f0 = tb * q * s + _barrier(data, lmis, ball, c, s)

@@ -38,7 +38,7 @@ class StressDesign:
     reason: str
     margin: float  # min Re of the non-zero eigenvalues of K L
     lambda_max: float  # max |.| of the non-zero eigenvalues of K L
-    sdp_lambda_min: float  # t*: optimum of the plain SDP (unit-norm stress)
+    sdp_lambda_min: float | None  # gain route: best lambda_min of a unit stress (< 0), if known
     iterations: int = 0
 
     @property
@@ -62,7 +62,7 @@ def sdp_lambda_min(fw: Framework, early_positive: bool = False) -> tuple[float, 
     scale = max(1.0, float(np.abs(fw.reduced_basis).max()) if d else 1.0)
 
     def stop(c, s, gap):
-        if early_positive and s > 1e-3 * scale:
+        if early_positive and s > 1e-8 * scale:
             return True
         # certified: optimum <= s + gap < 0 (no PSD stress), or ~0 (degenerate)
         return s + gap < -PSD_TOL * scale or (gap < PSD_TOL * scale)
@@ -72,13 +72,34 @@ def sdp_lambda_min(fw: Framework, early_positive: bool = False) -> tuple[float, 
     return res.s, res.c, res.newton_steps
 
 
+def sphere_lambda_min(fw: Framework, starts: int = 8) -> float | None:
+    """max lambda_min(A(c)) over unit c (the notes' -0.273 for paper8); None if d > 8.
+
+    Unlike the ball problem this is negative when no PSD stress exists (non-convex: multi-start).
+    """
+    Ab = fw.reduced_basis
+    d = Ab.shape[0]
+    if d == 0 or d > 8:
+        return None
+    f = lambda c: -np.linalg.eigvalsh(np.tensordot(c / np.linalg.norm(c), Ab, axes=1))[0]
+    if d == 1:
+        return float(max(-f(np.ones(1)), -f(-np.ones(1))))
+    rng = np.random.default_rng(0)
+    best = -np.inf
+    for _ in range(starts):
+        r = scipy.optimize.minimize(f, rng.standard_normal(d), method="Nelder-Mead",
+                                    options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 2000})
+        best = max(best, -r.fun)
+    return float(best)
+
+
 def psd_route(fw: Framework, c1: np.ndarray, t1: float) -> tuple[np.ndarray, int]:
     """Best-conditioned PSD stress (stage 2) started from the stage-1 point: returns unit w."""
     c0 = c1 / t1 * 1.05  # A(c0) >= 1.05 I
     A0 = np.tensordot(c0, fw.reduced_basis, axes=1)
     tau0 = float(np.linalg.eigvalsh(A0)[-1]) * 1.1 + 0.1
     res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0, s0=tau0,
-                        ball=False, rel_tol=1e-5, t0=10.0 / tau0, growth=10.0)
+                        ball=False, rel_tol=1e-4, t0=10.0 / tau0)
     w = fw.stress_basis @ res.c
     return w / np.linalg.norm(w), res.newton_steps
 
@@ -109,12 +130,12 @@ def gain_route(fw: Framework, seed: int = 0) -> tuple[np.ndarray, np.ndarray, fl
             return -np.linalg.eigvals(A @ KU).real.min(axis=1)
 
         res = scipy.optimize.differential_evolution(
-            f_vec, [(-1.0, 1.0)] * (n + d), seed=seed, vectorized=True, maxiter=500,
+            f_vec, [(-1.0, 1.0)] * (n + d), seed=seed, vectorized=True, maxiter=300,
             popsize=20, tol=1e-12, polish=False, updating="deferred")
         x = res.x
         # local polish (derivative-free: the objective is non-smooth at multiple eigenvalues)
         pol = scipy.optimize.minimize(lambda z: f_vec(z[:, None])[0], x, method="Nelder-Mead",
-                                      options={"maxiter": 3000, "xatol": 1e-10, "fatol": 1e-13})
+                                      options={"maxiter": 1500, "xatol": 1e-10, "fatol": 1e-13})
         if pol.fun < res.fun:
             x = pol.x
         k, c = x[:n], x[n:] / np.linalg.norm(x[n:])
@@ -185,25 +206,26 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
     r = fw.n - fw.m - 1
     if fw.stress_basis.shape[1] == 0 or fw.stress_rank < r:
         raise no_stress_error(fw, "rank")
-    t1, c1, it1 = sdp_lambda_min(fw)
+    t1, c1, it1 = sdp_lambda_min(fw, early_positive=True)
     scale = max(1.0, float(np.abs(fw.reduced_basis).max()))
     if t1 > PSD_TOL * scale and route in ("auto", "psd"):
         w, it2 = psd_route(fw, c1, t1)
         ev = nonzero_spectrum(fw, w, np.ones(fw.n)).real
-        reason = (f"universally rigid: a positive semidefinite stress of full rank {r} exists "
-                  f"(plain SDP lambda_min = {t1:.4g} for a unit stress); weights chosen for the "
-                  f"best lambda_min/lambda_max of the non-zero spectrum")
+        reason = (f"universally rigid: a positive semidefinite stress of full rank {r} exists; "
+                  f"weights chosen for the best lambda_min/lambda_max of its non-zero spectrum")
         return StressDesign(w, np.ones(fw.n), "psd", reason, float(ev.min()), float(ev.max()),
-                            t1, it1 + it2)
+                            None, it1 + it2)
+    best = sphere_lambda_min(fw) if t1 <= PSD_TOL * scale else None
     if route == "psd":
-        raise no_stress_error(fw, "psd", t1)
+        raise no_stress_error(fw, "psd", best)
     w, k, margin = gain_route(fw, seed)
     if margin <= 1e-6:
-        raise no_stress_error(fw, "gain", t1, margin)
+        raise no_stress_error(fw, "gain", best, margin)
     ev = nonzero_spectrum(fw, w, k)
-    why = (f"no positive semidefinite stress (best lambda_min = {t1:.4g} < 0 for a unit "
-           f"stress), but a stress of full rank {r} exists (globally rigid): diagonal gains K "
-           f"make every non-zero eigenvalue of K L positive" if t1 <= PSD_TOL * scale else
-           "gain route requested")
-    return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), t1,
+    lam = f"best lambda_min = {best:.4g} < 0 for a unit stress" if best is not None else \
+        "lambda_min <= 0 for every stress"
+    why = (f"not universally rigid: no positive semidefinite stress ({lam}), but a stress of "
+           f"full rank {r} exists (globally rigid): diagonal gains K make every non-zero "
+           f"eigenvalue of K L positive" if t1 <= PSD_TOL * scale else "gain route requested")
+    return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), best,
                         it1)
