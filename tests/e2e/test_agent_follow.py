@@ -136,8 +136,13 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
         agent = start_agent(processes, settings, tmp_path)
         wait_for(lambda: statuses and statuses[-1].ticks > 10, 20, "the restarted agent flying")
         assert "taking over in flight" in (tmp_path / "agent-1.log").read_text()
-        agent.send_signal(signal.SIGTERM)
-        assert agent.wait(timeout=15) == 0
+        # a LAND mode (the GCS's `swarmctl land`): it lands on the activation tick and exits 0
+        land = ModeCommand(8, time.time(), time.time() + 0.3, "land", Command.LAND,
+                           ((0.0, 0.0), (0.0, 0.0)), (0.0, 0.0))
+        hub.session.put(keys.mode, encode(land))
+        assert agent.wait(timeout=30) == 0
+        log = (tmp_path / "agent-1.log").read_text()
+        assert "switched to mode 'land' seq 8" in log and "landed" in log
     finally:
         fakes.close()
         for sub in subs:
