@@ -4,8 +4,9 @@ For each N the emulator runs as a child process pinned to one CPU with default t
 (LOCAL_POSITION_NED 50 Hz on the offboard link, see sim/telemetry.py) plus a GCS link; this
 process (pinned to another CPU where there is one) binds every client port and counts the frames
 that arrive. Printed per N: the emulator's CPU % of one core, the achieved LOCAL_POSITION_NED rate
-per vehicle (mean and the slowest vehicle), all frames/s received, physics steps achieved vs the
-tick rate, and where the emulator's time goes (from its `stats` control command).
+per vehicle (sent, received mean and the slowest vehicle), frames and datagrams/s received,
+ticks/s (of 100) and simulated seconds per wall second, and where the emulator's time goes (from
+its `stats` control command).
 """
 
 from __future__ import annotations
@@ -142,13 +143,15 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
         shutil.rmtree(run_dir, ignore_errors=True)
     busy = (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)
     secs = {k: stats1["seconds"][k] - stats0["seconds"][k] for k in stats1["seconds"]}
-    steps = stats1["steps"] - stats0["steps"]
+    sim_time = stats1["sim_time"] - stats0["sim_time"]
+    ticks = stats1["ticks"] - stats0["ticks"]
     rates = sorted(c / elapsed for c in lpn)
     sent = (stats1["sent"]["LOCAL_POSITION_NED"][0] - stats0["sent"]["LOCAL_POSITION_NED"][0])
     return {"n": n, "cpu_percent": 100.0 * busy / elapsed, "lpn_mean": sum(rates) / n,
             "lpn_sent": sent / elapsed / n, "datagrams_per_s": datagrams / elapsed,
             "lpn_min": rates[0], "offboard_fps": frames / elapsed, "gcs_fps": gcs_frames / elapsed,
-            "steps_per_s": steps / elapsed, "tick_rate": stats1["tick_rate"],
+            "ticks_per_s": ticks / elapsed, "sim_speed": sim_time / elapsed,
+            "tick_rate": stats1["tick_rate"],
             "share": {k: 100.0 * v / elapsed for k, v in secs.items()}}
 
 
@@ -158,8 +161,8 @@ def run(args: argparse.Namespace) -> int:
           f"pinned to CPU {args.cpu}; default rates (LOCAL_POSITION_NED 50 Hz offboard + GCS link)")
     print(f"{'N':>5} {'CPU%':>6} {'LPN Hz sent':>11} {'recv mean':>9} {'recv min':>8} "
           f"{'offboard f/s':>12} {'datagr/s':>8} "
-          f"{'gcs f/s':>8} {'steps/s':>8}  time split (% of wall: telemetry[send] recv "
-          "physics autopilot truth idle)")
+          f"{'gcs f/s':>8} {'ticks/s':>7} {'sim/wall':>8}  time split (% of wall: "
+          "telemetry[send] recv physics autopilot truth idle)")
     results = []
     for n in sizes:
         r = measure(n, args.seconds, args.warmup, args.cpu)
@@ -168,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_sent']:>11.1f} {r['lpn_mean']:>9.1f} "
               f"{r['lpn_min']:>8.1f} "
               f"{r['offboard_fps']:>12.0f} {r['datagrams_per_s']:>8.0f} {r['gcs_fps']:>8.0f} "
-              f"{r['steps_per_s']:>8.1f}  "
+              f"{r['ticks_per_s']:>7.1f} {r['sim_speed']:>8.2f}  "
               f"{s['telemetry']:.0f}[{s['send']:.0f}] {s['receive']:.0f} {s['physics']:.0f} "
               f"{s['autopilot']:.0f} {s['truth']:.0f} {s['idle']:.0f}", flush=True)
     ok = [r["n"] for r in results if r["lpn_min"] >= 45.0 and r["cpu_percent"] < 95]
@@ -186,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
     big = max(results, key=lambda r: r["n"])
     frames = big["offboard_fps"] + big["gcs_fps"]
     cpu_s = big["cpu_percent"] / 100.0
-    if frames and cpu_s:
+    if frames and cpu_s and big["n"] >= 100:
         us = 1e6 * cpu_s / frames
         from sim.telemetry import STREAMS
 

@@ -81,7 +81,7 @@ class Emulator:
         # where the time goes (seconds of perf_counter), reported by the `status` command
         self.prof = dict.fromkeys(("idle", "receive", "physics", "autopilot", "telemetry",
                                    "send", "truth"), 0.0)
-        self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0}
+        self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0, "sim_time": 0.0}
         self.errors = 0
 
     # -- start-up ---------------------------------------------------------------------------
@@ -154,6 +154,7 @@ class Emulator:
         dt = 1.0 / self.cfg.tick_rate
         truth_dt = 1.0 / self.cfg.truth_rate if self.cfg.truth_rate > 0 else math.inf
         next_tick = time.monotonic()
+        last_step = next_tick
         next_truth = next_tick
         next_flush = next_tick + 1.0
         next_checks = next_tick
@@ -183,15 +184,23 @@ class Emulator:
             prof["receive"] += t2 - t1
             if now < next_tick:
                 continue
-            behind = int((now - next_tick) / dt)
-            if behind > 10:  # overloaded: skip ahead rather than spiral
-                self.stats["skipped_steps"] += behind
-                next_tick = now
-                behind = 0
-            for _ in range(behind + 1):
-                self.fleet.step(dt)
-                next_tick += dt
-                self.stats["steps"] += 1
+            # integrate all the wall time since the last step, so that simulated time keeps up
+            # with the clock on a starved machine: up to 10 steps, each at most 0.1 s (stable
+            # for the 0.3 s lag); only a stall over 1 s (a stopped process) is dropped
+            elapsed = now - last_step
+            if elapsed > 1.0:
+                self.stats["skipped_steps"] += int((elapsed - 1.0) / dt)
+                elapsed = 1.0
+            steps = min(10, max(1, math.ceil(elapsed / dt - 1e-9)))
+            step_dt = elapsed / steps
+            for _ in range(steps):
+                self.fleet.step(step_dt)
+            self.stats["steps"] += steps
+            self.stats["sim_time"] += elapsed
+            last_step = now
+            next_tick += dt
+            if next_tick < now:
+                next_tick = now + dt
             self.stats["ticks"] += 1
             t3 = clock()
             prof["physics"] += t3 - t2

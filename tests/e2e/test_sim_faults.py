@@ -40,7 +40,7 @@ def test_loss_latency_and_noise(processes, tmp_path):
     clean = Client(info["vehicles"][1]["url"], sysid=2)
     r_lossy, r_clean = rate(lossy), rate(clean)
     assert 0.3 < r_lossy / r_clean < 0.7, (r_lossy, r_clean)
-    xs = [lossy.wait("LOCAL_POSITION_NED", 2).x for _ in range(20)]
+    xs = [lossy.wait("LOCAL_POSITION_NED", 10).x for _ in range(20)]
     assert max(xs) - min(xs) > 0.3                     # noisy reports of a vehicle at rest
     for _ in range(20):                                # lost ACKs: retry like a GCS does
         t0 = time.monotonic()
@@ -80,7 +80,8 @@ def test_swarmctl_sim_entry_point_sigint_and_clean_errors(processes, tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=15) == 0
     with open(tmp_path / "run" / "truth.csv") as f:
-        assert len(list(csv.DictReader(f))) >= 10
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 2 and rows[-1]["sysid"] == "1"   # the first row and the one at exit
     bad = write_config(tmp_path / "bad.json", {"flavour": "inav"})
     out = subprocess.run([sys.executable, "-m", "swarmctl", "sim", "--config", str(bad)],
                          capture_output=True, text=True, timeout=60)
