@@ -17,6 +17,7 @@ import numpy as np
 
 from swarmctl.commands.simulate import (
     SimulateError,
+    design_of,
     load_scenario,
     scenario,
     summarize,
@@ -41,7 +42,7 @@ class FigureSpec:
     config: str  # file name under configs/
     mode: str
     duration: float  # [s], the caption's final time
-    scale: float  # overall kappa multiplying Lmu
+    scale: float | None  # overall kappa multiplying Lmu; None: about one turn over `duration`
     start: tuple[tuple[float, ...], ...] = ((1.0, 0.0), (0.0, 1.0))  # M
     offset: tuple[float, ...] = (0.0, 0.0)
     noise: float = 0.2
@@ -124,7 +125,8 @@ OCTAHEDRON = {
     "edges": [[i, j] for i in range(1, 7) for j in range(i + 1, 7)],
     "modes": {"helix": {"kappa": {"rz": 1, "t3": 0.3}, "description": "spin about z, climb"}},
 }
-MODES_3D = ("helix", "coverage", "escort", "consensus")
+MODES_3D = ("helix", "tumble", "escort", "coverage", "consensus")
+TURN = 1.7 * np.pi  # the 3D figure runs its mode for ~0.85 turn: orbits show, dots leave crosses
 
 
 @functools.lru_cache(maxsize=1)
@@ -150,16 +152,17 @@ def figure_3d() -> FigureSpec:
         modes = list(cfg.modes)
         mode = next((m for m in MODES_3D if m in modes), modes[0])
         config, name = path.name, cfg.name
+        scale = None  # from the mode's own rate, see render()
         break
     else:
-        config, name, mode = BUILTIN_3D, OCTAHEDRON["name"], "helix"
+        config, name, mode, scale = BUILTIN_3D, OCTAHEDRON["name"], "helix", 0.03
     eye = tuple(map(tuple, np.eye(3)))
     return FigureSpec(
         "aff3d",
         config,
         mode,
         200.0,
-        scale=0.03,
+        scale=scale,
         start=eye,
         offset=(0.0, 0.0, 0.0),
         noise=0.15,
@@ -168,11 +171,25 @@ def figure_3d() -> FigureSpec:
     )
 
 
+def _one_turn(spec: FigureSpec) -> float:
+    """kappa scale that runs the mode for ~one turn over the figure: TURN / (duration x rate),
+    rate = max(|eig T|, |t| / size of p*)."""
+    cfg, design = design_of(CONFIGS / spec.config)
+    f = design.mode_field(spec.mode)
+    ref = np.asarray(cfg.reference, dtype=float)
+    size = float(np.sqrt(((ref - ref.mean(axis=0)) ** 2).sum(axis=1).mean())) or 1.0
+    rate = max(float(np.abs(np.linalg.eigvals(f.T)).max()), float(np.linalg.norm(f.t)) / size)
+    if rate <= 0:
+        return 1.0  # hold: nothing moves at any scale
+    return TURN / (spec.duration * rate)
+
+
 def render(spec: FigureSpec, out_dir: Path, time_factor: float = 1.0, samples: int = 1000):
     """Simulate `spec` exactly and write its PNG; returns (path, numbers)."""
     # a shorter run (smoke tests) keeps the picture: time shrinks, kappa grows by the same factor
     duration = spec.duration * time_factor
-    scale = spec.scale / time_factor
+    base = spec.scale if spec.scale is not None else _one_turn(spec)
+    scale = base / time_factor
     if spec.config == BUILTIN_3D:
         sc = scenario(*_builtin_3d(), spec.mode, h=spec.h, scale=scale)
     else:
