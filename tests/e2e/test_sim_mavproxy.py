@@ -20,6 +20,18 @@ pytestmark = pytest.mark.e2e
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
 
 
+def wait_truth(run_dir: Path, cond, timeout: float) -> dict:
+    """The first truth.csv row (flushed every second) that satisfies cond."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with open(run_dir / "truth.csv") as f:
+            for row in csv.DictReader(f):
+                if cond(row):
+                    return row
+        time.sleep(0.3)
+    raise AssertionError("the emulator's truth never met the condition")
+
+
 def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     if not Path(MAVPROXY).exists():
         pytest.skip("mavproxy.py not installed")
@@ -56,9 +68,10 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     send("arm throttle")
     wait_for("ARMED", 10)
     send("takeoff 3")
-    time.sleep(4)
+    wait_truth(tmp_path / "run", lambda r: float(r["up"]) > 2.8, 30)
     send("velocity 1 0 0")    # 1 m/s north once: flies until GUID_TIMEOUT (3 s) stops it
-    time.sleep(4.5)
+    wait_truth(tmp_path / "run", lambda r: float(r["north"]) > 1.5, 30)
+    time.sleep(2.5)
     send("mode land")
     wait_for("LAND", 10)
     time.sleep(1)

@@ -16,12 +16,23 @@ pytest.importorskip("mavsdk")
 
 # Runs in its own process so that the native library can be killed with it.
 FLIGHT = textwrap.dedent("""
-    import sys, time
+    import csv, sys, time
     from mavsdk import Mavsdk, Configuration, ComponentType
     from mavsdk.plugins.action.action import Action
     from mavsdk.plugins.offboard.offboard import Offboard, VelocityNedYaw
 
-    url = sys.argv[1]
+    url, truth = sys.argv[1], sys.argv[2]
+
+    def wait_truth(cond, timeout=30.0):
+        # the emulator's truth.csv (flushed every second): wait on the vehicle, not the clock
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with open(truth) as f:
+                if any(cond(r) for r in csv.DictReader(f)):
+                    return
+            time.sleep(0.3)
+        raise SystemExit("truth never met the condition")
+
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     print("connect", sdk.add_any_connection(url), flush=True)
     system = sdk.first_autopilot(timeout_s=20.0)
@@ -39,7 +50,7 @@ FLIGHT = textwrap.dedent("""
     print("armed", flush=True)
     action.takeoff()
     print("takeoff", flush=True)
-    time.sleep(4.0)
+    wait_truth(lambda r: float(r["up"]) > 2.8)
     offboard = Offboard(system)
     offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     offboard.start()
@@ -66,7 +77,8 @@ def test_mavsdk_arms_takes_off_and_flies(processes, tmp_path):
     info = read_ready(sim)
     script = tmp_path / "flight.py"
     script.write_text(FLIGHT)
-    client = processes.start([sys.executable, str(script), info["vehicles"][0]["mavsdk_url"]])
+    client = processes.start([sys.executable, str(script), info["vehicles"][0]["mavsdk_url"],
+                              str(tmp_path / "run" / "truth.csv")])
     out, _ = client.communicate(timeout=120)
     assert client.returncode == 0 and "done" in out, out
     sim.terminate()
