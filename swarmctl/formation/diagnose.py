@@ -49,6 +49,15 @@ def suggest_edges(fw: Framework, max_single: int = 40) -> list[list[tuple[int, i
             break
     if singles:
         return singles
+    if fw.n <= 16:  # small frameworks: the best pair among the shortest candidates
+        from itertools import combinations
+
+        for pair in combinations(cand[:12], 2):
+            try:
+                if _universally_rigid(Framework(fw.reference, fw.edges + pair)):
+                    return [list(pair)]
+            except FormationError:
+                continue
     added: list[tuple[int, int]] = []
     step = max(1, fw.n // 4)
     for k in range(0, len(cand), step):
@@ -86,11 +95,14 @@ def no_stress_error(fw: Framework, kind: str, t1: float | None = None,
         sets = suggest_edges(fw) if fw.n <= 120 else []
     except FormationError:
         sets = []
+    return FormationError(f"{what}; {describe_fix(sets)}")
+
+
+def describe_fix(sets: list[list[tuple[int, int]]]) -> str:
+    """Text for the result of suggest_edges (1-based edges)."""
     if sets and len(sets[0]) == 1:
-        fix = "add one of the edges " + ", ".join(_fmt(s) for s in sets) + \
-            " (each makes it universally rigid)"
-    elif sets:
-        fix = f"add the edges {_fmt(sets[0])} (together they make it universally rigid)"
-    else:
-        fix = "add edges (e.g. a Delaunay triangulation of p* plus nearest neighbours)"
-    return FormationError(f"{what}; {fix}")
+        return ("add one of the edges " + ", ".join(_fmt(s) for s in sets) +
+                " (each makes it universally rigid)")
+    if sets:
+        return f"add the edges {_fmt(sets[0])} (together they make it universally rigid)"
+    return "add edges (e.g. a Delaunay triangulation of p* plus nearest neighbours)"

@@ -227,5 +227,9 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
     why = (f"not universally rigid: no positive semidefinite stress ({lam}), but a stress of "
            f"full rank {r} exists (globally rigid): diagonal gains K make every non-zero "
            f"eigenvalue of K L positive" if t1 <= PSD_TOL * scale else "gain route requested")
+    if t1 <= PSD_TOL * scale and fw.n <= 16:
+        from swarmctl.formation.diagnose import describe_fix, suggest_edges
+
+        why += f"; {describe_fix(suggest_edges(fw))} for the PSD route (K = I)"
     return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), best,
                         it1)
