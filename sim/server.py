@@ -30,6 +30,7 @@ from sim.records import Records
 from sim.telemetry import BY_ID, PACKERS, STREAMS, Reporter, landed_state
 
 LINKS = ("offboard", "gcs")
+CATCH_UP = 0.25  # s: a stream this far behind catches up; further behind, it skips
 AUTOPILOT_VERSION_ID = 148
 HOME_POSITION_ID = 242
 # MAVLINK2 | SET_POSITION_TARGET_LOCAL_NED | COMMAND_INT | PARAM_FLOAT | SET_ATTITUDE_TARGET
@@ -244,8 +245,10 @@ class Emulator:
             for k in np.flatnonzero(due_all.any(axis=0)):
                 idx = np.flatnonzero(due_all[:, k])
                 batches.append((idx, self._pack_stream(link, k, idx, boot_ms)))
+                # keep the phase (catch up at most one message a tick) after a short stall, so
+                # rates hold on average; after a long one start afresh instead of bursting
                 nd = self.next_due[idx, link, k] + self.interval[idx, link, k]
-                late = nd < now
+                late = nd < now - CATCH_UP
                 nd[late] = now + self.interval[idx[late], link, k]
                 self.next_due[idx, link, k] = nd
             t0 = time.perf_counter()
