@@ -335,7 +335,9 @@ def decode_state(payload: object) -> AgentState:
     magic, version, mtype, aid, flags, seq, t, x, y, z, vx, vy, vz = _STATE.unpack(buf)
     if magic != MAGIC or version != VERSION or mtype != MsgType.STATE:
         _check_header(buf, MsgType.STATE)
-    if not (math.isfinite(t) and math.isfinite(x + y + z + vx + vy + vz)):
+    isfinite = math.isfinite
+    if not (isfinite(t) and isfinite(x) and isfinite(y) and isfinite(z) and isfinite(vx)
+            and isfinite(vy) and isfinite(vz)):
         raise DecodeError("non-finite number in STATE")
     if aid == 0:
         raise DecodeError("STATE from agent id 0")

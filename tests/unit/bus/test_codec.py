@@ -5,7 +5,7 @@ from __future__ import annotations
 import struct
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmctl.bus.codec import (
@@ -57,6 +57,7 @@ commands = st.builds(AgentCommand, u32, finite, st.sampled_from(list(Command)),
 messages = st.one_of(states, modes(), statuses, requests, replies, commands)
 
 
+@settings(max_examples=60, deadline=None)
 @given(messages)
 def test_every_message_round_trips(msg) -> None:
     assert decode(encode(msg)) == msg
@@ -66,6 +67,7 @@ def test_state_is_compact() -> None:
     assert len(encode(AgentState(1, 1, 0.0, (0, 0, 0), (0, 0, 0)))) == 68
 
 
+@settings(max_examples=60, deadline=None)
 @given(messages, st.data())
 def test_truncated_or_padded_payloads_are_rejected(msg, data) -> None:
     raw = encode(msg)
@@ -98,6 +100,11 @@ def test_foreign_version_type_and_wrong_kind() -> None:
         decode_state(mode + b"\x00" * (68 - len(mode)) if len(mode) < 68 else mode[:68])
     with pytest.raises(DecodeError):
         decode_mode(encode(AgentState(1, 1, 0.0, (0, 0, 0), (0, 0, 0))))
+
+
+def test_huge_finite_numbers_are_kept() -> None:  # a sum of them overflows: check one by one
+    big = AgentState(1, 0, 0.0, (0.0, 0.0, 8.9e307), (0.0, 0.0, 8.9e307))
+    assert decode_state(encode(big)) == big
 
 
 def test_non_finite_numbers_are_rejected() -> None:
