@@ -45,6 +45,9 @@ class Emulator:
         self.run_dir = run_dir
         self.n = n = len(cfg.vehicles)
         self.sysids = np.array([v.sysid for v in cfg.vehicles])
+        self.row_of: dict[int, int] = {}
+        for row, sysid in enumerate(self.sysids.tolist()):
+            self.row_of.setdefault(sysid, row)
         self.rng = np.random.default_rng()
         self.start_mono = time.monotonic()
         self.start_unix = time.time()
@@ -381,8 +384,7 @@ class Emulator:
         self.event(int(self.sysids[row]), "revived", why)
 
     def _row(self, sysid: int) -> int | None:
-        hits = np.flatnonzero(self.sysids == sysid)
-        return int(hits[0]) if hits.size else None
+        return self.row_of.get(sysid)
 
     def _control(self) -> None:
         while True:
@@ -430,6 +432,17 @@ class Emulator:
                                       "or stop"}
 
     def _dispatch(self, msg, ep: Endpoint) -> None:
+        if ep.link_index == 1:
+            # every vehicle sends to the one GCS port, and a GCS (MAVProxy's udpin) answers to
+            # whichever vehicle it heard last: the GCS links act as one network, so a message
+            # for another sysid is handed to that vehicle, which answers on its own GCS link
+            target = getattr(msg, "target_system", 0)
+            if target and target != self.sysids[ep.row]:
+                row = self.row_of.get(int(target))
+                if row is not None and self.endpoints[1][row] is not None:
+                    ep = self.endpoints[1][row]
+        if not self.alive[ep.row]:
+            return
         try:
             self.vehicles[ep.row].handle(msg, ep)
         except Exception as exc:  # one odd message must never stop N vehicles

@@ -306,3 +306,30 @@ def test_one_vehicle_per_process(processes, tmp_path):
     time.sleep(0.5)
     stop(proc)
     assert truth(tmp_path / "run", 1) and truth(tmp_path / "run", 2)[-1]["alive"] == "0"
+
+
+def test_gcs_link_sees_every_vehicle_and_routes_by_sysid(processes, tmp_path):
+    gcs_port = free_udp_port()
+    proc, info = start(processes, tmp_path, n=3, gcs_port=gcs_port, gcs_local_base=0)
+    assert info["vehicles"][2]["gcs_url"] == f"udpin:127.0.0.1:{gcs_port}"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    seen: set[int] = set()
+    deadline = time.monotonic() + 10
+    while seen != {1, 2, 3} and time.monotonic() < deadline:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        if hb is not None:
+            seen.add(hb.get_srcSystem())
+    assert seen == {1, 2, 3}
+    # a command for vehicle 3 that reaches vehicle 1's GCS socket is answered by vehicle 3
+    cmd = gcs.mav.command_long_encode(3, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs.mav)
+    gcs.port.sendto(cmd, ("127.0.0.1", info["vehicles"][0]["gcs_vehicle_port"]))
+    deadline = time.monotonic() + 10
+    ack = None
+    while ack is None and time.monotonic() < deadline:
+        msg = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+        if msg is not None and msg.command == 400:
+            ack = msg
+    assert ack is not None and ack.get_srcSystem() == 3 and ack.result == ACCEPTED
+    status = control(info["control"], "status")["vehicles"]
+    assert [s["armed"] for s in status] == [False, False, True]
+    stop(proc)
