@@ -46,8 +46,8 @@ def _random_design(seed: int, n: int, m: int):
     return ref, edges, w.tolist(), k
 
 
-def _real_design_rows():
-    """E1's design of the paper's 8-agent example, when the formation engine is there."""
+def _real_design_rows(name: str):
+    """E1's design of configs/<name>.yaml, when the formation engine and the file are there."""
     try:
         from swarmctl.config.formation import load_formation
         from swarmctl.formation.design import design_formation
@@ -56,9 +56,8 @@ def _real_design_rows():
     import json
     import pathlib
 
-    root = pathlib.Path(__file__).parents[2] / "configs"
-    path = next((p for p in (root / "paper8.yaml", root / "demo8.yaml") if p.exists()), None)
-    if path is None:
+    path = pathlib.Path(__file__).parents[2] / "configs" / f"{name}.yaml"
+    if not path.exists():
         return None
     doc = design_formation(load_formation(path)).to_json()  # the docs/design-json.md document
     doc = json.loads(doc) if isinstance(doc, str) else doc
@@ -97,10 +96,11 @@ def test_per_agent_law_equals_matrix_form(name, ref, edges, w, k, data) -> None:
         assert u == pytest.approx(U[i], abs=1e-9 * (1 + np.abs(U).max()))
 
 
-def test_real_design_matrix_form_and_lemma() -> None:
-    real = _real_design_rows()
+@pytest.mark.parametrize("name", ["paper8", "zhao8", "cage3d"])  # gain route, PSD route, 3D
+def test_real_design_matrix_form_and_lemma(name: str) -> None:
+    real = _real_design_rows(name)
     if real is None:
-        pytest.skip("swarmctl.formation.design / configs/paper8.yaml not available yet")
+        pytest.skip(f"swarmctl.formation.design / configs/{name}.yaml not available")
     rows, h, ref = real
     ref = np.asarray(ref, float)
     m = ref.shape[1]
