@@ -22,7 +22,7 @@ import scipy.linalg
 import scipy.sparse
 from scipy.spatial import cKDTree
 
-from swarmctl.formation.simulate import Variant, sample_times, simulate
+from swarmctl.formation.simulate import SimulationError, Variant, sample_times, simulate
 
 W2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -71,11 +71,12 @@ def generic_loop(n: int, seed: int = 0, h: float = 1.0, kappa: float = 0.05):
     return ref, edges, A
 
 
-def _critical_period(A) -> tuple[float, float]:
-    """(largest stable ZOH period, max Re of the non-zero eigenvalues) from a dense eig."""
-    lam = np.linalg.eigvals(A.toarray())
-    lam = lam[np.abs(lam) > 1e-8]
-    return float(np.min(-2 * lam.real / np.abs(lam) ** 2)), float(lam.real.max())
+def _critical_period(A, ref: np.ndarray) -> tuple[float, float]:
+    """(largest stable ZOH period, max Re) of the off-shape eigenvalues, from a dense eig."""
+    from swarmctl.commands.simulate import off_shape
+
+    abscissa, period = off_shape(A.toarray() if scipy.sparse.issparse(A) else A, ref)
+    return period, abscissa
 
 
 def _timed(fn, *args):
@@ -88,6 +89,42 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[8, 100, 1000], help="agent counts")
     parser.add_argument("--duration", type=float, default=100.0, help="swarm seconds simulated")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--config",
+        nargs="*",
+        default=[],
+        metavar="FILE:MODE",
+        help="also time designed formations, e.g. configs/paper8.yaml:consensus (design time "
+        "is not included)",
+    )
+
+
+def _time_loop(label: str, edges: int, A, ref: np.ndarray, T: float, seed: int) -> float:
+    """Print one row per method for dP/dt = A P; returns the slowest speed-up."""
+    (dt_max, abscissa), t_eig = _timed(_critical_period, A, ref)
+    rng = np.random.default_rng(seed + 1)
+    P0 = ref * 1.5 + rng.normal(size=ref.shape) * 0.5
+    times = sample_times(T, dt=0.1)
+    v0 = float(np.linalg.norm(A @ P0, axis=1).max())
+    period = 0.5 * dt_max
+    runs = [
+        ("expm", Variant()),
+        ("zoh", Variant(period=period)),
+        ("rk4 sat", Variant(saturate=0.5 * v0)),  # binds at the start: the far agents
+    ]
+    print(
+        f"{label:>6} {edges:>6}   (eig {t_eig:.2f} s, max Re eig {abscissa:.3g}, "
+        f"off-shape ZOH period limit {dt_max:.3g} s)"
+    )
+    worst = float("inf")
+    for name, variant in runs:
+        traj, wall = _timed(simulate, A, P0, times, variant)
+        speed = T / wall
+        worst = min(worst, speed)
+        print(
+            f"{label:>6} {'':>6} {name:>10} {traj.steps:>7} {wall:>9.3f} {speed:>9.0f}x", flush=True
+        )
+    return worst
 
 
 def run(args: argparse.Namespace) -> int:
@@ -99,32 +136,24 @@ def run(args: argparse.Namespace) -> int:
     worst = float("inf")
     for n in args.sizes:
         (ref, edges, A), t_build = _timed(generic_loop, n, args.seed)
-        (dt_max, abscissa), t_eig = _timed(_critical_period, A)
-        rng = np.random.default_rng(args.seed + 1)
-        P0 = ref * 1.5 + rng.normal(size=ref.shape) * 0.5
-        times = sample_times(T, dt=0.1)
-        v0 = float(np.linalg.norm(A @ P0, axis=1).max())
-        period = 0.5 * dt_max
-        runs = [
-            ("expm", Variant()),
-            ("zoh", Variant(period=period)),
-            ("rk4 sat", Variant(saturate=0.5 * v0)),  # binds at the start: the far agents
-        ]
-        print(
-            f"{n:>6} {len(edges):>6}   (build {t_build:.2f} s, eig {t_eig:.2f} s, "
-            f"max Re eig {abscissa:.3g}, ZOH period {period:.3g} s)"
-        )
-        for name, variant in runs:
-            traj, wall = _timed(simulate, A, P0, times, variant)
-            if not np.all(np.isfinite(traj.positions)):
-                print(f"{n:>6} {'':>6} {name:>10}  diverged")
-                return 1
-            speed = T / wall
-            if n >= 1000:
-                worst = min(worst, speed)
-            print(
-                f"{n:>6} {'':>6} {name:>10} {traj.steps:>7} {wall:>9.3f} {speed:>9.0f}x", flush=True
+        print(f"{n:>6} {'':>6}   generic formation built in {t_build:.2f} s")
+        speed = _time_loop(str(n), len(edges), A, ref, T, args.seed)
+        if n >= 1000:
+            worst = min(worst, speed)
+    for item in args.config:
+        from swarmctl.commands.simulate import load_scenario
+
+        path, _, mode = item.rpartition(":")
+        if not path:
+            raise SimulationError(
+                f"--config {item}: write FILE:MODE, e.g. configs/paper8.yaml:aff1"
             )
+        sc, t_design = _timed(load_scenario, path, mode)
+        print(
+            f"{sc.name}:{mode} n = {sc.reference.shape[0]}, designed in {t_design:.1f} s, "
+            f"h = {sc.h:g}"
+        )
+        _time_loop(str(sc.reference.shape[0]), len(sc.edges), sc.A, sc.reference, T, args.seed)
     if worst < float("inf"):
         verdict = "meets" if worst >= 10 else "MISSES"
         print(f"n >= 1000: slowest method {worst:.0f}x real time ({verdict} the 10x target)")

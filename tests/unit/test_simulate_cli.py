@@ -217,3 +217,25 @@ def test_figures_command_writes_every_png(tmp_path, capsys):
     assert "shape error" in lines["aff3d"]
     assert main(["figures", "--out", str(tmp_path), "--only", "aff9"]) == 2
     assert "no such figure" in capsys.readouterr().err
+
+
+def test_bench_simulate_prints_its_numbers(capsys):
+    assert main(["bench", "simulate", "--sizes", "8", "20", "--duration", "5"]) == 0
+    out = capsys.readouterr().out
+    for method in ("expm", "zoh", "rk4 sat"):
+        assert method in out
+    rows = [line.split() for line in out.splitlines() if line.strip().endswith("x")]
+    assert len(rows) == 6 and all(float(r[-1].rstrip("x")) > 0 for r in rows)
+
+
+def test_generic_bench_loop_is_a_true_affine_formation():
+    from swarmctl.bench.simulate import generic_loop
+    from swarmctl.commands.simulate import off_shape
+
+    ref, edges, A = generic_loop(60, seed=3, kappa=0.0)
+    L = -A.toarray()
+    Pbar = np.hstack([ref, np.ones((60, 1))])
+    assert np.abs(L @ Pbar).max() < 1e-10  # equilibrium: L [p* 1] = 0
+    assert np.allclose(L, L.T) and np.linalg.eigvalsh(L).min() > -1e-10  # PSD stress
+    assert off_shape(L * -1.0, ref)[0] < 0  # kernel exactly S: off-shape strictly stable
+    assert all(L[i, j] != 0 for i, j in edges[:50])
