@@ -135,7 +135,6 @@ class Vehicle:
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
             if text:
                 self.io.statustext(ep, self.i, text)
-            self.io.after_command(self.i, ep, int(msg.command), p, result)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.on_setpoint(msg)
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
@@ -236,6 +235,8 @@ class Vehicle:
         return next(m for m in self.flavour.modes if m.behaviour == behaviour)
 
     def request_mode(self, mode: Mode) -> tuple[int, str]:
+        if mode is self.mode:
+            return ACCEPTED, ""  # as the real ones: re-selecting the mode changes nothing
         if mode.behaviour == "guided" and self.flavour.name == "px4":
             if time.monotonic() - self.last_setpoint > self.timing["setpoint_timeout"]:
                 return TEMP_REJECTED, "OFFBOARD rejected: no setpoints streaming"

@@ -324,9 +324,6 @@ class Emulator:
     def count_foreign(self, row: int) -> None:
         self.foreign[row] += 1
 
-    def after_command(self, row, ep, cmd, p, result) -> None:
-        pass
-
     def set_interval(self, row: int, ep: Endpoint, msgid: float, interval_us: float):
         k = BY_ID.get(int(msgid)) if math.isfinite(msgid) else None
         if k is None:

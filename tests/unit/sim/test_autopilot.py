@@ -68,7 +68,8 @@ def test_ardupilot_refusals_match_copter():
     assert cmd(v, 31337) == UNSUPPORTED
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, float("nan")) == DENIED
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5) == ACCEPTED
-    assert fleet.ctrl[0] == POS and fleet.p_sp[0, 2] == 5.0
+    assert cmd(v, 176, 1, 4) == ACCEPTED                         # GUIDED again: no change
+    assert fleet.ctrl[0] == POS and fleet.p_sp[0, 2] == 5.0 and fleet.taking_off[0]
     assert v.state.base_mode[0] & 128 and v.state.custom_mode[0] == 4
 
 
@@ -123,9 +124,6 @@ class RecordingIO(FakeIO):
         self.sent.append(msg)
 
     def statustext(self, ep, row, text):
-        pass
-
-    def after_command(self, *args):
         pass
 
     def count_foreign(self, row):
