@@ -319,8 +319,9 @@ class EventLog:
         self._id = agent_id
 
     def __call__(self, text: str) -> None:
-        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())
-        self._file.write(f"{stamp}.{int(time.time() % 1 * 1000):03d}Z agent {self._id}: {text}\n")
+        now = time.time()  # one reading for both parts of the stamp
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now))
+        self._file.write(f"{stamp}.{int(now % 1 * 1000):03d}Z agent {self._id}: {text}\n")
 
     def close(self) -> None:
         self._file.close()
