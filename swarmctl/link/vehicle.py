@@ -224,21 +224,30 @@ class Vehicle:
 
     # ------------------------------------------------------------------ flight
     def set_message_interval(self, msgid: int, rate_hz: float) -> bool:
-        """Ask for a telemetry rate; False (not fatal) if the vehicle refuses or does not answer."""
+        """Ask for a telemetry rate (0 Hz: stop the stream); False (not fatal) if the vehicle
+        refuses or does not answer."""
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0  # -1 = disable (MAVLink)
         try:
-            self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / rate_hz)
+            self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval_us)
             return True
         except LinkError:
             return False
 
     def request_telemetry(self, rate_hz: float) -> dict[str, bool]:
-        pos = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED if self.shared_origin else \
-            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
-        return {
-            "position": self.set_message_interval(pos, rate_hz),
+        """Position at the control rate, landed state at 2 Hz; streams the agent never reads
+        (the other position message, attitude, target echo) off: parsing them costs CPU."""
+        used, unused = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+        if self.shared_origin:
+            used, unused = unused, used
+        out = {
+            "position": self.set_message_interval(used, rate_hz),
             "extended_sys_state": self.set_message_interval(
                 mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
         }
+        for name, msgid in (("other_position", unused), ("attitude", mav.MAVLINK_MSG_ID_ATTITUDE),
+                            ("target_echo", mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)):
+            out[f"{name}_off"] = self.set_message_interval(msgid, 0.0)
+        return out
 
     @property
     def offboard_mode(self) -> int:
