@@ -145,6 +145,7 @@ class Emulator:
                 "run_dir": str(self.run_dir), "vehicles": vehicles}
 
     def announce(self) -> None:
+        self._telemetry(time.monotonic())  # the first heartbeats are out before the ready line
         info = self.ready_info()
         text = json.dumps(info)
         tmp = self.run_dir / "sim-ready.json.tmp"
