@@ -11,11 +11,15 @@ vehicles:
   altitude_step: 0.0            # m per agent id (altitude layers)
   speed_limit: 3.0              # m/s, applied by every agent (clips are counted)
   geofence_radius: 120.0        # m around the origin
-  scatter: {radius: 4.0, min_separation: 3.0, seed: 8, around_shape: true}
+  scatter: {radius: 3.0, min_separation: 3.0, seed: 8, around_shape: true}
 control:
   rate_hz: 50
-  h: 6.0                        # the design recommends 14.6 (for aff2 at kappa 1); 6 keeps
-                                # h*lambda_max*lag well damped with the 0.3 s vehicle lag
+  h: 1.5                        # the design recommends 14.6 (for aff2 at kappa 1). The K route
+                                # has negative gains k_i: with per-agent speed clipping a high h
+                                # can wind up into a runaway (1-3 of 30 seeded starts at h = 6 in
+                                # the offline RK4 check, 0 of 40 at h = 1.5 with a 3 m scatter);
+                                # h = 1.5 still converges in ~10 s and keeps every demo mode
+                                # stable (the GCS checks: h > h_critical of each mode)
   stale_after: 0.5
   status_hz: 2
   activation_margin: 0.3

@@ -51,7 +51,7 @@ def _write_inputs(d: Path) -> tuple[Path, dict | None]:
     h = ""
     if e1_available():
         formation = PAPER8
-        h = "h: 6.0, "  # as configs/demo8.yaml: well damped with the vehicles' 0.3 s lag
+        h = "h: 1.5, "  # as configs/demo8.yaml (no saturation wind-up on the K route)
     else:
         formation = d / "standin8.yaml"
         formation.write_text("name: standin8\n")
@@ -60,7 +60,7 @@ def _write_inputs(d: Path) -> tuple[Path, dict | None]:
     cfg = d / "swarm.yaml"
     cfg.write_text(
         f"name: e2e8\nformation: {formation}\nmission: mission.yaml\nscale: 4.0\n"
-        "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 4, min_separation: 3, "
+        "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 3, min_separation: 3, "
         "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n")
     return cfg, design
 
