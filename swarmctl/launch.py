@@ -122,6 +122,12 @@ class RunPlan:
     def layout(self) -> RunLayout:
         return RunLayout(self.run_dir)
 
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Where tools reach the swarm's bus: the GCS's hub, or the external router."""
+        bus = self.config.bus
+        return bus.connect if bus.mode == "client" and bus.connect else (self.hub,)
+
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
@@ -221,7 +227,7 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
     old.update({
         "swarm": plan.config.name, "config": str(Path(plan.config.source).resolve()),
         "formation": str(plan.config.formation), "mission": plan.mission.name,
-        "n": plan.n, "hub": plan.hub, "ports": list(plan.ports),
+        "n": plan.n, "hub": plan.endpoints[0], "ports": list(plan.ports),
         "homes": plan.homes.tolist(), "scale": plan.config.scale, "kappa": plan.config.kappa,
         "control_period": 1.0 / plan.config.control.rate_hz,
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
@@ -268,6 +274,9 @@ class Launch:
         args = [PY, "-m", "swarmctl", "gcs", str(Path(self.plan.config.source).resolve()),
                 "--design", str(lay.design), "--run-dir", str(self.plan.run_dir),
                 "--listen", self.plan.hub]
+        bus = self.plan.config.bus
+        if bus.mode == "client":  # agents are clients: the GCS is their router (or a client)
+            args += ["--bus-mode", "client" if bus.connect else "router"]
         if (self.plan.run_dir / "mission.yaml").is_file():
             args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
         else:
@@ -324,7 +333,7 @@ class Launch:
             self.say(f"starting ground station (bus hub {self.plan.hub})")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
-            client = GcsClient.open(self.plan.config.name, (self.plan.hub,))
+            client = GcsClient.open(self.plan.config.name, self.plan.endpoints)
             self.say(f"starting {self.plan.n} agents")
             for i in range(1, self.plan.n + 1):
                 self.sup.start(f"agent-{i}", self.agent_args(i))

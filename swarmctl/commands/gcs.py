@@ -46,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     listen = tuple(args.listen) or ((config.bus.hub,) if config.bus.hub else ())
     connect = tuple(args.connect) or config.bus.connect
     mode = args.bus_mode or ("client" if config.bus.mode == "client" and connect else "peer")
+    if mode == "client":
+        listen = ()  # a client cannot listen; it reaches everyone through its router
     options = GcsOptions(run_dir=Path(args.run_dir), listen=listen, connect=connect,
                          bus_mode=mode)
     gcs = GroundStation(config, design, mission, options)

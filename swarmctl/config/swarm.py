@@ -283,7 +283,8 @@ class Control:
 
 @dataclass(frozen=True)
 class Bus:
-    mode: str = "peer"  # agents: peer (with the GCS as hub) or client (of a router)
+    mode: str = "peer"  # agents: peers (the GCS a listening hub) or clients of a router (the
+    # GCS hosts it unless `connect` names an external one)
     hub: str | None = None  # endpoint the GCS listens on; None: a free 127.0.0.1 port
     connect: tuple[str, ...] = ()  # extra endpoints (a remote router)
 
@@ -385,8 +386,6 @@ def parse_swarm(data: Any, source: str = "<swarm>") -> SwarmConfig:
         raise b.error(f"{hub!r} is not a Zenoh endpoint; write e.g. tcp/127.0.0.1:7447", "hub")
     bus = Bus(b.text("mode", Bus.mode, BUS_MODES), hub, tuple(connect))
     b.done()
-    if bus.mode == "client" and not bus.connect and bus.hub is None:
-        raise b.error("client mode needs a router: set bus.connect: [tcp/HOST:7447]", "mode")
     f.done()
     return SwarmConfig(name, formation, scale, kappa, vehicles, control, bus, mission, source)
 
