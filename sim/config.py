@@ -321,7 +321,7 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
         vehicles.append(VehicleConfig(sysid, home, yaw, ports, faults, rates))
 
     params = data.get("params", {}) or {}
-    w.keys(params, set(map(str, params)), "params")
+    w.keys(params, set(map(str, params)) if isinstance(params, dict) else set(), "params")
     params = {str(k): w.number(v, f"params.{k}") for k, v in params.items()}
     cfg = SimConfig(
         flavour=flavour, origin=origin, vehicles=tuple(vehicles),
