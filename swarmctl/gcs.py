@@ -424,7 +424,8 @@ class GroundStation:
             try:
                 self._publish_mode()
                 self.recorder.event("gcs-ready", listen=list(self.options.listen),
-                                    mission=self.mission.name)
+                                    connect=list(self.options.connect),
+                                    bus_mode=self.options.bus_mode, mission=self.mission.name)
                 if ready_file is not None:
                     ready_file.write_text(json.dumps({"listen": list(self.options.listen),
                                                       "pid": os.getpid()}) + "\n")
