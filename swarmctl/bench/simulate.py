@@ -10,19 +10,33 @@ that the timing does not depend on the design code. For each n:
 
 The speed-up is swarm time / wall time (target >= 10x at n = 1000). The machine may be shared:
 numbers are indicative, run it when the machine is quiet for stable figures.
+
+BLAS threads: OpenBLAS's spinning worker threads collapse on a shared 2-core machine (a dense
+1000 x 1000 eig took 9.5 s with 2 threads against 1.6 s with 1 under the same load), so unless
+OPENBLAS_NUM_THREADS is already set this benchmark asks for 1 thread. That only takes effect when
+numpy is not yet imported (as under `swarmctl bench simulate`); the value in force is printed.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import os
 
-import numpy as np
-import scipy.linalg
-import scipy.sparse
-from scipy.spatial import cKDTree
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported, see above
 
-from swarmctl.formation.simulate import SimulationError, Variant, sample_times, simulate
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
+import scipy.sparse  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from swarmctl.formation.simulate import (  # noqa: E402
+    SimulationError,
+    Variant,
+    sample_times,
+    simulate,
+)
 
 W2 = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -131,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
     T = args.duration
     print(f"offline closed loop, {T:g} s of swarm time, generic 2D formation (see module doc)")
     print("wall times on a possibly shared machine; speed-up = swarm time / wall time")
+    threads = os.environ.get("OPENBLAS_NUM_THREADS")
+    print(f"OPENBLAS_NUM_THREADS={threads} (applies only if numpy was imported after it was set)")
     header = f"{'n':>6} {'edges':>6} {'method':>10} {'steps':>7} {'wall [s]':>9} {'speed-up':>10}"
     print(header)
     worst = float("inf")
