@@ -50,6 +50,7 @@ class Vehicle:
         self.last_setpoint = -math.inf   # monotonic time of the last setpoint (applied or stored)
         self.ground_since = time.monotonic()
         self.rtl_phase = 0
+        self.takeoff_p7 = math.nan
         self.alive = True
         self.setpoints_applied = 0
         self.setpoints_ignored = 0
@@ -249,6 +250,8 @@ class Vehicle:
 
     def takeoff(self, p7: float) -> tuple[int, str]:
         f, i = self.fleet, self.i
+        if f.taking_off[i] and self.armed and (not math.isfinite(p7) or p7 == self.takeoff_p7):
+            return ACCEPTED, ""  # a retransmission (lost or late ACK) of the climb under way
         if self.flavour.name == "ardupilot":
             if not self.armed:
                 return FAILED, "Takeoff: disarmed"
@@ -278,6 +281,7 @@ class Vehicle:
         f.v_ff[i] = 0.0
         f.ctrl[i] = POS
         f.taking_off[i] = True
+        self.takeoff_p7 = p7
         self.io.event(self.sysid, "takeoff", f"to {alt:.2f} m above home")
         self.io.heartbeat_now(i)
         return ACCEPTED, ""

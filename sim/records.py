@@ -16,6 +16,7 @@ import numpy as np
 
 from sim.errors import SimError
 
+BUFFER = 1 << 24
 TRUTH_HEADER = ["time_unix", "time_s", "sysid", "east", "north", "up", "v_east", "v_north", "v_up",
                 "yaw_deg", "armed", "mode", "landed_state", "alive"]
 SETPOINT_HEADER = ["time_unix", "time_s", "sysid", "type_mask", "frame", "x", "y", "z", "vx", "vy",
@@ -27,7 +28,11 @@ class Records:
     def __init__(self, run_dir: Path, start_unix: float, start_mono: float) -> None:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
-            self._files = {name: open(run_dir / f"{name}.csv", "w", newline="")
+            for stale in ("truth", "setpoints", "events"):
+                (run_dir / f"{stale}.csv").unlink(missing_ok=True)
+            # big buffers: rows reach the disk only at flush(), every second, in whole lines,
+            # so a reader polling the files never sees half a row
+            self._files = {name: open(run_dir / f"{name}.csv", "w", newline="", buffering=BUFFER)
                            for name in ("truth", "setpoints", "events")}
         except OSError as exc:
             raise SimError(f"cannot write the run directory {run_dir}: {exc.strerror}; "

@@ -68,9 +68,9 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     send("arm throttle")
     wait_for("ARMED", 10)
     send("takeoff 3")
-    wait_truth(tmp_path / "run", lambda r: float(r["up"]) > 2.8, 30)
+    wait_truth(tmp_path / "run", lambda r: float(r.get("up") or 0) > 2.8, 30)
     send("velocity 1 0 0")    # 1 m/s north once: flies until GUID_TIMEOUT (3 s) stops it
-    wait_truth(tmp_path / "run", lambda r: float(r["north"]) > 1.5, 30)
+    wait_truth(tmp_path / "run", lambda r: float(r.get("north") or 0) > 1.5, 30)
     time.sleep(2.5)
     send("mode land")
     wait_for("LAND", 10)

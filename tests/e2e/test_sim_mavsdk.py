@@ -50,7 +50,7 @@ FLIGHT = textwrap.dedent("""
     print("armed", flush=True)
     action.takeoff()
     print("takeoff", flush=True)
-    wait_truth(lambda r: float(r["up"]) > 2.8)
+    wait_truth(lambda r: float(r.get("up") or 0) > 2.8)
     offboard = Offboard(system)
     offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     offboard.start()
