@@ -275,6 +275,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="write the trajectory to traj.csv or traj.npz")
     parser.add_argument("--plot", help="write a paper-style PNG of the trajectories")
     parser.add_argument("--snapshots", type=float, nargs="*", default=[], help="plot times [s]")
+    parser.add_argument(
+        "--shape-plot", metavar="PNG", help="write shape error and max speed vs time (log axis)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -326,4 +329,18 @@ def run(args: argparse.Namespace) -> int:
             + " s",
         )
         print(f"  plot -> {png}")
+    if args.shape_plot:
+        from swarmctl.formation.shape import shape_error
+        from swarmctl.plotting import plot_series
+
+        err = np.array([shape_error(sc.reference, P) for P in tr.positions])
+        png = plot_series(
+            args.shape_plot,
+            tr.times,
+            {"shape error (distance to S)": err, "max speed [m/s]": tr.speeds().max(axis=1)},
+            "shape error / speed",
+            log=True,
+            title=f"{sc.name} / {sc.mode} ({tr.method})",
+        )
+        print(f"  shape plot -> {png}")
     return 0

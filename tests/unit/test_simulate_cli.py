@@ -37,7 +37,9 @@ def test_simulate_writes_csv_npz_png_and_a_summary(tmp_path, capsys):
     assert rows.shape == (81 * 8, 6)
     assert set(rows[:, 1].astype(int)) == set(range(1, 9))
     _png(png)
-    assert main(["simulate", *base, "--out", str(npz)]) == 0
+    shape_png = tmp_path / "e.png"
+    assert main(["simulate", *base, "--out", str(npz), "--shape-plot", str(shape_png)]) == 0
+    _png(shape_png)
     with np.load(npz) as z:
         assert z["positions"].shape == (81, 8, 2) and z["times"][-1] == pytest.approx(40)
         assert z["edges"].min() == 1 and z["edges"].shape[1] == 2
