@@ -70,6 +70,7 @@ def test_ardupilot_refusals_match_copter():
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5) == ACCEPTED
     assert cmd(v, 176, 1, 4) == ACCEPTED                         # GUIDED again: no change
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5) == ACCEPTED           # a retransmission
+    fleet.landed[0] = False                                      # now climbing
     assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 7) == FAILED             # a new takeoff while flying
     assert fleet.ctrl[0] == POS and fleet.p_sp[0, 2] == 5.0 and fleet.taking_off[0]
     assert v.state.base_mode[0] & 128 and v.state.custom_mode[0] == 4
