@@ -36,7 +36,7 @@ class VehicleConfig:
     source_system: int = 255  # our identity on the link (a GCS-like companion)
     source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     heartbeat_timeout: float = 10.0
-    command_timeout: float = 3.0
+    command_timeout: float = 2.0  # s per attempt (a starved host can delay ACKs beyond 1 s)
     command_retries: int = 3
 
     def __post_init__(self) -> None:

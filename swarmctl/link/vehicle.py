@@ -192,7 +192,7 @@ class Vehicle:
 
     def command(self, command: int, *params: float, timeout: float | None = None,
                 during: Callable[[], None] | None = None) -> None:
-        """COMMAND_LONG with retries; LinkError unless the vehicle ACKs it ACCEPTED."""
+        """COMMAND_LONG with retries (``timeout`` s each); LinkError unless it is ACKed ACCEPTED."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         timeout = self.config.command_timeout if timeout is None else timeout
         name = _command_name(command)
@@ -206,7 +206,7 @@ class Vehicle:
                 return ack is not None and ack[0] != mav.MAV_RESULT_IN_PROGRESS
 
             try:
-                self.wait_until(answered, timeout / self.config.command_retries,
+                self.wait_until(answered, timeout,
                                 f"COMMAND_ACK of {name}", during=during)
             except LinkError:
                 continue
@@ -219,7 +219,8 @@ class Vehicle:
             )
         raise LinkError(
             f"vehicle {self.config.sysid} at {self.config.url}: no COMMAND_ACK for {name} after "
-            f"{self.config.command_retries} tries in {timeout:g} s; is the link up?"
+            f"{self.config.command_retries} tries of {timeout:g} s; is the link up (or the "
+            "host overloaded: raise vehicle.command_timeout)?"
         )
 
     # ------------------------------------------------------------------ flight

@@ -22,10 +22,12 @@ ORIGIN = (47.397742, 8.545594, 488.0)
 class FakeVehicle:
     def __init__(self, client_port: int, sysid: int = 1, flavour: str = "ardupilot",
                  home=(0.0, 0.0, 0.0), refuse: frozenset[int] = frozenset(),
-                 silent: bool = False, rate: float = 50.0) -> None:
+                 silent: bool = False, rate: float = 50.0,
+                 mute: frozenset[int] = frozenset()) -> None:
         self.sysid = sysid
         self.flavour = flavour
         self.refuse = refuse
+        self.mute = mute  # commands never ACKed
         self.silent = silent
         self.rate = rate
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -86,6 +88,8 @@ class FakeVehicle:
             if msg.target_system not in (0, self.sysid):
                 return
             self.commands.append(msg.command)
+            if msg.command in self.mute:
+                return None
             if msg.command in self.refuse:
                 return self._ack(msg.command, mav.MAV_RESULT_DENIED)
             if msg.command == mav.MAV_CMD_DO_SET_MODE:

@@ -21,7 +21,7 @@ from tests.unit.link.fake_vehicle import ORIGIN, FakeVehicle
 def _vehicle(port: int, flavour: str = "ardupilot", shared: bool = False, **kw) -> Vehicle:
     cfg = VehicleConfig(url=f"udpin:127.0.0.1:{port}", flavour=flavour, sysid=kw.pop("sysid", 1),
                         heartbeat_timeout=kw.pop("heartbeat_timeout", 5.0),
-                        command_timeout=kw.pop("command_timeout", 3.0))
+                        command_timeout=kw.pop("command_timeout", 1.0))
     return Vehicle(cfg, Origin(*ORIGIN), shared_origin=shared)
 
 
@@ -134,6 +134,20 @@ def test_refused_command_names_command_and_result() -> None:
             with pytest.raises(LinkError, match="MAV_CMD_COMPONENT_ARM_DISARM refused with "
                                                 "MAV_RESULT_DENIED"):
                 v.arm()
+        finally:
+            v.close()
+
+
+def test_unanswered_command_is_retried_then_fails() -> None:
+    port = free_udp_port()
+    with FakeVehicle(port, mute=frozenset({mav.MAV_CMD_DO_SET_MODE})) as fake:
+        v = _vehicle(port, command_timeout=0.2)
+        try:
+            v.wait_heartbeat()
+            with pytest.raises(LinkError, match="no COMMAND_ACK for MAV_CMD_DO_SET_MODE after 3 "
+                                                "tries of 0.2 s"):
+                v.set_offboard()
+            assert fake.commands.count(mav.MAV_CMD_DO_SET_MODE) == 3
         finally:
             v.close()
 
