@@ -48,7 +48,7 @@ def scatter_homes(n: int, radius: float, min_separation: float, seed: int,
     tries = 0
     while len(pts) < n:
         tries += 1
-        if tries > 20000 * n:
+        if tries > 5000:  # for this one point: the disc is too crowded
             raise LaunchError(
                 f"cannot place {n} take-off points {min_separation:g} m apart in a disc of "
                 f"{radius:g} m; raise vehicles.scatter.radius or lower min_separation")
@@ -56,6 +56,7 @@ def scatter_homes(n: int, radius: float, min_separation: float, seed: int,
         p = centres[len(pts)] + np.array([r * math.cos(a), r * math.sin(a)])
         if all(np.linalg.norm(p - q) >= min_separation for q in pts):
             pts.append(p)
+            tries = 0
     return np.array(pts)
 
 

@@ -1,0 +1,88 @@
+"""The launcher's preparation: seeded scattered homes, per-agent settings with only that agent's
+row, the emulator config, and missions refused before anything starts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarmctl.launch import LaunchError, prepare, scatter_homes
+from tests.unit.test_gcs_modes import DESIGN
+
+REF = np.array(DESIGN["reference"], float)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 30), st.floats(1.0, 30.0), st.integers(0, 2**31))
+def test_homes_are_seeded_separated_and_inside_their_discs(n, radius, seed):
+    sep = radius / (2 * np.sqrt(n))
+    centres = np.random.default_rng(0).uniform(-50, 50, (n, 2))
+    a = scatter_homes(n, radius, sep, seed, centres)
+    assert np.array_equal(a, scatter_homes(n, radius, sep, seed, centres))  # seeded
+    assert np.all(np.linalg.norm(a - centres, axis=1) <= radius + 1e-9)
+    d = np.linalg.norm(a[:, None] - a[None], axis=2) + np.eye(n) * 1e9
+    assert d.min() >= sep - 1e-9
+
+
+def test_impossible_scatter_is_a_clear_error():
+    with pytest.raises(LaunchError, match="raise vehicles.scatter.radius"):
+        scatter_homes(50, 1.0, 2.0, 1)
+
+
+def _design_with_rows() -> dict:
+    d = json.loads(json.dumps(DESIGN))
+    n = d["n"]
+    d["agents"] = [{"id": i, "k": 1.0, "neighbours": [j for j in range(1, n + 1) if j != i],
+                    "weights": [0.1] * (n - 1),
+                    "mu": {b: [0.0] * (n - 1) for b in ("t1", "t2", "E11", "E12", "E21", "E22")}}
+                   for i in range(1, n + 1)]
+    return d
+
+
+def _config(tmp_path, mission: str) -> str:
+    (tmp_path / "f.yaml").write_text("name: f\n")
+    (tmp_path / "m.yaml").write_text(mission)
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("name: prep\nformation: f.yaml\nmission: m.yaml\nscale: 4\n"
+                   "vehicles: {altitude: 5, altitude_step: 0.5, speed_limit: 2.5, "
+                   "scatter: {radius: 2, min_separation: 1, seed: 3}}\ncontrol: {h: 1.0}\n")
+    return str(cfg)
+
+
+GOOD = """phases:
+  - action: takeoff
+  - {mode: spin, until: {elapsed: 3}}
+  - action: land
+"""
+
+
+def test_prepare_writes_only_each_agents_row(tmp_path):
+    plan = prepare(_config(tmp_path, GOOD), design=_design_with_rows(), run_dir=tmp_path / "run")
+    lay = plan.layout
+    sim = json.loads(lay.sim_config.read_text())
+    assert [v["sysid"] for v in sim["vehicles"]] == list(range(1, 9))
+    ports = [v["ports"]["client"] for v in sim["vehicles"]]
+    assert len(set(ports)) == 8
+    homes = np.array([[v["home"]["east"], v["home"]["north"]] for v in sim["vehicles"]])
+    assert np.all(np.linalg.norm(homes - 4 * (REF - REF.mean(0)), axis=1) <= 2 + 1e-9)
+    for i in range(1, 9):
+        s = json.loads(lay.agent_settings(i).read_text())
+        assert s["row"]["id"] == i and "agents" not in s and "reference" not in json.dumps(s)
+        assert s["vehicle"]["url"] == f"udpin:127.0.0.1:{ports[i - 1]}"
+        assert s["altitude"] == pytest.approx(5 + 0.5 * (i - 1))
+        assert s["max_speed"] == 2.5 and s["h"] == 1.0
+        assert s["bus"]["connect"] == [plan.hub] and plan.hub.startswith("tcp/127.0.0.1:")
+    run = json.loads(lay.run_json.read_text())
+    assert run["state"] == "prepared" and run["n"] == 8
+
+
+def test_prepare_refuses_a_mission_with_an_unknown_mode(tmp_path):
+    bad = GOOD.replace("spin", "warp")
+    with pytest.raises(LaunchError) as info:
+        prepare(_config(tmp_path, bad), design=_design_with_rows(), run_dir=tmp_path / "run")
+    assert "m.yaml: phases[1]" in str(info.value) and "unknown mode 'warp'" in str(info.value)
+    assert not (tmp_path / "run").exists()  # refused before anything was written or started
