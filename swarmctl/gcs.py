@@ -137,6 +137,8 @@ class GroundStation:
         self.landing = False
         self.landed = 0
         self.last_obs: Observation | None = None
+        # Bus traffic the GCS saw, by message kind (states are also sampled into states.csv).
+        self.traffic = {"state": 0, "status": 0, "request": 0, "mode_query": 0, "alive": 0}
 
     # ------------------------------------------------------------------ mode changes
     def switch(self, name: str, params: dict[str, float] | None = None, command: str = FLY,
@@ -165,6 +167,7 @@ class GroundStation:
 
     # ------------------------------------------------------------------ bus callbacks
     def _on_state(self, sample) -> None:
+        self.traffic["state"] += 1
         try:
             s = decode_state(sample.payload)
         except DecodeError as exc:
@@ -178,6 +181,7 @@ class GroundStation:
             view.state, view.state_rx = s, time.time()
 
     def _on_status(self, sample) -> None:
+        self.traffic["status"] += 1
         try:
             s = decode_status(sample.payload)
         except DecodeError as exc:
@@ -193,6 +197,7 @@ class GroundStation:
     def _on_alive(self, sample) -> None:
         import zenoh
 
+        self.traffic["alive"] += 1
         aid = self.keys.agent_of(str(sample.key_expr))
         if aid is None or aid not in self.agents:
             return
@@ -205,10 +210,12 @@ class GroundStation:
             self.recorder.event("gone", agent=aid)
 
     def _on_mode_query(self, query) -> None:
+        self.traffic["mode_query"] += 1
         with self.lock:
             query.reply(self.keys.mode, encode(self.mode))
 
     def _on_request(self, query) -> None:
+        self.traffic["request"] += 1
         try:
             payload = query.payload
             req = decode_request(payload if payload is not None else b"")
@@ -342,7 +349,7 @@ class GroundStation:
             "shape_error": obs.shape_error if obs else None,
             "size": obs.size if obs else None,
             "lost": list(obs.lost) if obs else [],
-            "dropped": self.drops.total, "t": now,
+            "dropped": self.drops.total, "traffic": dict(self.traffic), "t": now,
         }
 
     # ------------------------------------------------------------------ mission actions
