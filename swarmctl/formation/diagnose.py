@@ -31,25 +31,48 @@ def missing_edges_by_length(fw: Framework) -> list[tuple[int, int]]:
     return cand
 
 
+def _delaunay_knn(fw: Framework, k: int) -> list[tuple[int, int]]:
+    """Missing edges of the Delaunay triangulation of p* plus its k nearest neighbours."""
+    import scipy.spatial
+
+    p = fw.centred
+    out: set[tuple[int, int]] = set()
+    try:
+        for s in scipy.spatial.Delaunay(p).simplices:
+            for a in range(len(s)):
+                for b in range(a + 1, len(s)):
+                    out.add((int(min(s[a], s[b])), int(max(s[a], s[b]))))
+    except (scipy.spatial.QhullError, ValueError):
+        pass
+    if k:
+        _, idx = scipy.spatial.cKDTree(p).query(p, min(k + 1, fw.n))
+        for i in range(fw.n):
+            for j in idx[i, 1:]:
+                out.add((min(i, int(j)), max(i, int(j))))
+    have = set(fw.edge_index)
+    return sorted(e for e in out if e not in have)
+
+
 def suggest_edges(fw: Framework, max_single: int = 40) -> list[list[tuple[int, int]]]:
     """Edge sets whose addition makes the framework universally rigid (verified), best first.
 
-    First single edges (shortest first, at most `max_single` tried); otherwise a greedy set:
-    add the shortest missing edges until the SDP test passes.
+    Small frameworks (n <= 30): single edges (shortest first), then pairs (n <= 16). Otherwise,
+    or if none works: the missing edges of Delaunay(p*), then Delaunay + k nearest neighbours.
     """
     cand = missing_edges_by_length(fw)
-    singles: list[list[tuple[int, int]]] = []
-    for e in cand[:max_single]:
-        try:
-            if _universally_rigid(Framework(fw.reference, fw.edges + (e,))):
-                singles.append([e])
-        except FormationError:
-            continue
-        if len(singles) >= 5:
-            break
-    if singles:
-        return singles
-    if fw.n <= 16:  # small frameworks: the best pair among the shortest candidates
+    if fw.n <= 30:
+        singles: list[list[tuple[int, int]]] = []
+        for e in cand[:max_single]:
+            try:
+                if _universally_rigid(Framework(fw.reference, fw.edges + (e,))):
+                    singles.append([e])
+            except FormationError:
+                continue
+            if len(singles) >= 5:
+                break
+        if singles:
+            return singles
+    if fw.n <= 16:  # small frameworks: the first working pair among the shortest candidates
         from itertools import combinations
 
         for pair in combinations(cand[:12], 2):
@@ -58,10 +81,10 @@ def suggest_edges(fw: Framework, max_single: int = 40) -> list[list[tuple[int, i
                     return [list(pair)]
             except FormationError:
                 continue
-    added: list[tuple[int, int]] = []
-    step = max(1, fw.n // 4)
-    for k in range(0, len(cand), step):
-        added = cand[: k + step]
+    for k in (0, 2 * fw.m, 4 * fw.m):
+        added = _delaunay_knn(fw, k)
+        if not added:
+            continue
         try:
             if _universally_rigid(Framework(fw.reference, fw.edges + tuple(added))):
                 return [added]
@@ -103,6 +126,10 @@ def describe_fix(sets: list[list[tuple[int, int]]]) -> str:
     if sets and len(sets[0]) == 1:
         return ("add one of the edges " + ", ".join(_fmt(s) for s in sets) +
                 " (each makes it universally rigid)")
+    if sets and len(sets[0]) > 12:
+        return (f"add the {len(sets[0])} missing edges of a Delaunay triangulation (+ nearest "
+                f"neighbours) of p*, e.g. {_fmt(sets[0][:8])}, ... (together they make it "
+                f"universally rigid)")
     if sets:
         return f"add the edges {_fmt(sets[0])} (together they make it universally rigid)"
     return "add edges (e.g. a Delaunay triangulation of p* plus nearest neighbours)"

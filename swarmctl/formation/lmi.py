@@ -137,7 +137,8 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
                     1.0 - qn) ** 2
             H[np.diag_indices_from(H)] += 1e-14 * max(1.0, np.abs(np.diag(H)).max())
             try:
-                dz = -scipy.linalg.solve(H, g, assume_a="pos", check_finite=False)
+                dz = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(H, check_finite=False), g,
+                                             check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
                 dz = -np.linalg.lstsq(H, g, rcond=None)[0]
             dec2 = float(-g @ dz)
