@@ -102,6 +102,7 @@ class AgentSettings:
     status_period: float = 0.5
     initial_command: str = "fly"  # before any mode arrives: fly the zero field (acquire the shape)
     mode_query_timeout: float = 1.0
+    nice: int = 0  # raise (0..19) when N agents share one host with the emulator: see docs
 
     @property
     def id(self) -> int:
@@ -146,6 +147,7 @@ class AgentSettings:
             "status_period": self.status_period,
             "initial_command": self.initial_command,
             "mode_query_timeout": self.mode_query_timeout,
+            "nice": self.nice,
         }
 
     def write(self, path: str | os.PathLike) -> Path:
@@ -158,7 +160,7 @@ _REQUIRED = ("swarm", "row", "h", "dimension", "control_period", "vehicle")
 _OPTIONAL = {
     "schema", "bus", "stale_after", "max_speed", "altitude", "altitude_gain", "geofence", "origin",
     "shared_origin", "run_dir", "neighbour_wait", "takeoff_timeout", "land_timeout",
-    "status_period", "initial_command", "mode_query_timeout",
+    "status_period", "initial_command", "mode_query_timeout", "nice",
 }
 
 
@@ -246,6 +248,9 @@ def settings_from_dict(raw: Any, where: str = "<settings>") -> AgentSettings:
     run_dir = raw.get("run_dir", ".")
     if not isinstance(run_dir, str) or not run_dir:
         raise AgentError(f"{where}: field 'run_dir' must be a directory path")
+    nice = raw.get("nice", 0)
+    if not isinstance(nice, int) or isinstance(nice, bool) or not 0 <= nice <= 19:
+        raise AgentError(f"{where}: field 'nice' must be an integer in 0..19, got {nice!r}")
     shared = raw.get("shared_origin", False)
     if not isinstance(shared, bool):
         raise AgentError(f"{where}: field 'shared_origin' must be true or false")
@@ -271,6 +276,7 @@ def settings_from_dict(raw: Any, where: str = "<settings>") -> AgentSettings:
         status_period=_number(raw, "status_period", where, 0.5, positive=True),
         initial_command=initial,
         mode_query_timeout=_number(raw, "mode_query_timeout", where, 1.0, positive=True),
+        nice=nice,
     )
 
 
@@ -728,6 +734,8 @@ class AgentRuntime:
     # ---------------------------------------------------------------- lifecycle
     def run(self) -> int:
         sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
+        if self.s.nice:
+            os.nice(self.s.nice)  # leave the shared emulator / GCS their CPU on a crowded host
         self._install_signals()
         self.startup["process_age_at_run"] = process_age()
         t0 = time.perf_counter()

@@ -54,6 +54,7 @@ BAD = [
     (lambda r: r.update(origin={"lat": 95}), "lat"),
     (lambda r: r.update(initial_command="go"), "initial_command"),
     (lambda r: r.update(shared_origin="yes"), "shared_origin"),
+    (lambda r: r.update(nice=25), "'nice' must be an integer in 0..19"),
 ]
 
 
