@@ -21,6 +21,7 @@ import pytest
 
 from swarmctl.bus.codec import Phase, decode_status
 from swarmctl.bus.keys import SwarmKeys
+from swarmctl.bus.session import BusConfig
 from tests.e2e.test_agent_support import (
     Hub,
     design_rows,
@@ -33,6 +34,8 @@ from tests.e2e.test_agent_support import (
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 SPEC = os.environ.get("E4_SCALE", "8:50,20:50")
+BUS = os.environ.get("E4_BUS", "peer")  # peer (mesh with the hub) or client (hub = router)
+NICE = int(os.environ.get("E4_NICE", "0"))
 
 
 def generic(n: int, seed: int = 1):
@@ -62,7 +65,7 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
     rows = design_rows(ref, edges, w)
     homes = [(4.0 * x, 4.0 * y) for x, y in ref]
     emulator, ready = start_emulator(processes, tmp_path, homes)
-    hub = Hub()
+    hub = Hub(router=BUS == "client")
     keys = SwarmKeys("scale")
     statuses: dict[int, object] = {}
     def on_status(sample) -> None:
@@ -74,7 +77,9 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
         t0 = time.monotonic()
         agents = [start_agent(processes, settings_for(
             row, veh["url"], hub, tmp_path, swarm="scale", control_period=1.0 / rate,
-            altitude=2.0, initial_command="hold", neighbour_wait=120.0, stale_after=1.0),
+            altitude=2.0, initial_command="hold", neighbour_wait=120.0, stale_after=1.0,
+            takeoff_timeout=120.0, nice=NICE,
+            bus=BusConfig(mode=BUS, connect=(hub.endpoint,), connect_timeout=30.0)),
             tmp_path) for row, veh in zip(rows, ready["vehicles"], strict=True)]
         wait_for(lambda: len(statuses) == n and all(
             st.phase in (Phase.FLYING, Phase.HOLD) for st in statuses.values()),
@@ -116,6 +121,7 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
             "emulator_cpu_pct": round(emu_cpu, 1),
             "neighbours_mean": round(float(np.mean([len(r["neighbours"]) for r in rows])), 1),
             "overruns": sum(st.overruns for st in statuses.values()),
+            "bus": BUS, "nice": NICE,
             "load_avg": os.getloadavg()[0],
         }
         print("\nE4 scale:", json.dumps(result))

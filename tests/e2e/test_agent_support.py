@@ -91,12 +91,12 @@ def shape_error(positions: np.ndarray, ref: np.ndarray) -> float:
 class Hub:
     """The test's own Zenoh peer: the hub the agents connect to (plays a minimal GCS)."""
 
-    def __init__(self, port: int | None = None) -> None:
+    def __init__(self, port: int | None = None, router: bool = False) -> None:
         import zenoh
 
         self.port = port or free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.config = BusConfig(mode="peer", listen=(self.endpoint,))
+        self.config = BusConfig(mode="router" if router else "peer", listen=(self.endpoint,))
         self.session = zenoh.open(self.config.zenoh_config())
 
     def close(self) -> None:
