@@ -124,8 +124,10 @@ class Endpoint:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
+            except ConnectionRefusedError:
+                continue  # an ICMP for an earlier send surfaces here on UDP: keep reading
             except OSError:
-                continue  # ECONNREFUSED surfaces on recv for UDP: ignore and keep reading
+                return
             if not self.alive:
                 continue
             f = self.faults

@@ -390,8 +390,10 @@ class Emulator:
                 data, addr = self.control.recvfrom(4096)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:
+            except ConnectionRefusedError:
                 continue
+            except OSError:
+                return
             reply = self.control_command(data.decode(errors="replace").strip())
             try:
                 self.control.sendto(json.dumps(reply).encode(), addr)
