@@ -55,7 +55,7 @@ def _bind_block(n: int) -> tuple[int, list[socket.socket]]:
 def _control(address: str, command: str) -> dict:
     from sim.testing import control
 
-    return control(address, command)
+    return control(address, command, timeout=30.0)  # a starved emulator answers late
 
 
 def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
@@ -165,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
           "telemetry[send] recv physics autopilot truth idle)")
     results = []
     for n in sizes:
-        r = measure(n, args.seconds, args.warmup, args.cpu)
+        try:
+            r = measure(n, args.seconds, args.warmup, args.cpu)
+        except (RuntimeError, OSError) as exc:
+            print(f"{n:>5} not measured: {exc}", flush=True)
+            continue
         results.append(r)
         s = r["share"]
         print(f"{n:>5} {r['cpu_percent']:>6.1f} {r['lpn_sent']:>11.1f} {r['lpn_mean']:>9.1f} "
@@ -186,6 +190,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"saturates at N = {r['n']}: CPU {r['cpu_percent']:.0f} %, slowest vehicle "
               f"{r['lpn_min']:.1f} Hz; the biggest share is {top} "
               f"({r['share'][top]:.0f} % of wall, of which sendto {r['share']['send']:.0f} %)")
+    if not results:
+        return 1
     big = max(results, key=lambda r: r["n"])
     frames = big["offboard_fps"] + big["gcs_fps"]
     cpu_s = big["cpu_percent"] / 100.0
