@@ -33,8 +33,8 @@ LINKS = ("offboard", "gcs")
 CATCH_UP = 0.25  # s: a stream this far behind catches up; further behind, it skips
 AUTOPILOT_VERSION_ID = 148
 HOME_POSITION_ID = 242
-# MAVLINK2 | SET_POSITION_TARGET_LOCAL_NED | COMMAND_INT | PARAM_FLOAT | SET_ATTITUDE_TARGET
-CAPABILITIES = 8192 | 128 | 8 | 2 | 64 | 4
+# only what is true: MAVLINK2 | SET_POSITION_TARGET_LOCAL_NED | COMMAND_INT | PARAM_FLOAT
+CAPABILITIES = 8192 | 128 | 8 | 2
 
 
 class Emulator:
