@@ -78,7 +78,7 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
         agents = [start_agent(processes, settings_for(
             row, veh["url"], hub, tmp_path, swarm="scale", control_period=1.0 / rate,
             altitude=2.0, initial_command="hold", neighbour_wait=120.0, stale_after=1.0,
-            takeoff_timeout=120.0, nice=NICE,
+            takeoff_timeout=120.0, nice=NICE, command_timeout=5.0,  # start-up stampede
             bus=BusConfig(mode=BUS, connect=(hub.endpoint,), connect_timeout=30.0)),
             tmp_path) for row, veh in zip(rows, ready["vehicles"], strict=True)]
         wait_for(lambda: len(statuses) == n and all(

@@ -132,7 +132,8 @@ def settings_for(row: dict, url: str, hub: Hub, run_dir: Path, **kw) -> AgentSet
     values = dict(
         swarm=kw.pop("swarm", "e2e"), row=AgentRow.from_dict(row, m), h=kw.pop("h", 1.0),
         dimension=m, control_period=kw.pop("control_period", 0.05),
-        vehicle=VehicleConfig(url=url, sysid=row["id"], heartbeat_timeout=10.0),
+        vehicle=VehicleConfig(url=url, sysid=row["id"], heartbeat_timeout=30.0,
+                              command_timeout=kw.pop("command_timeout", 2.0)),
         bus=BusConfig(mode="peer", connect=(hub.endpoint,), connect_timeout=10.0),
         stale_after=kw.pop("stale_after", 0.5), max_speed=kw.pop("max_speed", 3.0),
         altitude=kw.pop("altitude", 3.0), geofence=kw.pop("geofence", Geofence(radius=100.0)),
