@@ -333,7 +333,7 @@ class EventLog:
         self._file.close()
 
 
-def _percentile(values: list[float], q: float) -> float | None:
+def _percentile(values, q: float) -> float | None:
     if not values:
         return None
     ordered = sorted(values)
@@ -342,7 +342,13 @@ def _percentile(values: list[float], q: float) -> float | None:
 
 def run_agent(settings: AgentSettings) -> int:
     """Run one agent until it has landed or is told to stop; returns the exit code."""
-    return AgentRuntime(settings).run()
+    try:
+        runtime = AgentRuntime(settings)
+    except OSError as exc:
+        raise AgentError(f"agent {settings.id}: cannot write its records in run_dir "
+                         f"{settings.run_dir!r}: {exc.strerror}; pass a writable --run-dir"
+                         ) from exc
+    return runtime.run()
 
 
 class AgentRuntime:
@@ -375,8 +381,9 @@ class AgentRuntime:
         self.overruns = 0
         self.latency_last = 0.0
         self.latency_window = 0.0
-        self.latencies: list[float] = []
-        self.lateness: list[float] = []
+        # bounded (an hour at 50 Hz): the exit summary's percentiles, without unbounded growth
+        self.latencies: deque[float] = deque(maxlen=180_000)
+        self.lateness: deque[float] = deque(maxlen=180_000)
         self.stale_now: tuple[int, ...] = ()
         self.flags = 0
         self.vehicle = None

@@ -78,6 +78,16 @@ def test_unreadable_and_invalid_json(tmp_path) -> None:
         load_settings(bad)
 
 
+def test_unwritable_run_dir_is_a_clear_error(tmp_path, capsys) -> None:
+    from swarmctl.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    path = _settings().write(tmp_path / "agent-2.json")
+    assert main(["agent", str(path), "--run-dir", str(blocker / "sub")]) == 2
+    assert "cannot write its records in run_dir" in capsys.readouterr().err
+
+
 def test_cli_check_and_error_exit(tmp_path, capsys) -> None:
     from swarmctl.cli import main
 
