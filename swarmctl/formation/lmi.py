@@ -156,6 +156,10 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
                     break
                 alpha *= 0.5
             else:
+                # no decrease along a Newton direction: the Hessian is numerically singular.
+                # Continuing would trust an uncentred point's gap bound, so say so instead.
+                if dec2 > 1e-3:
+                    raise FloatingPointError("line search failed (ill-conditioned Newton system)")
                 break
             c, s = cn, sn
             if steps >= max_newton:

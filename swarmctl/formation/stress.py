@@ -53,23 +53,63 @@ def nonzero_spectrum(fw: Framework, weights: np.ndarray, gains: np.ndarray) -> n
     return np.linalg.eigvals(A @ (U.T @ (gains[:, None] * U)))
 
 
+def projected_identity(fw: Framework) -> np.ndarray:
+    """c minimising ||A(c) - I||_F: a cheap guess at a positive definite stress.
+
+    Normal equations in edge space: tr(A_k A_l) = N^T ((C^T C) o (C^T C)) N, tr A_k = N^T
+    diag(C^T C), C = U2^T B.
+    """
+    N, U = fw.stress_basis, fw.u_perp
+    C = U.T @ fw.incidence
+    G = C.T @ C
+    H = N.T @ ((G * G) @ N)
+    rhs = N.T @ np.diag(G)
+    return np.linalg.lstsq(H, rhs, rcond=None)[0]
+
+
 def sdp_lambda_min(fw: Framework, early_positive: bool = False) -> tuple[float, np.ndarray, int]:
     """t* = max lambda_min(U2^T L(N c) U2) over |c| <= 1, and its c (stage 1).
 
-    With early_positive, stop as soon as some c with lambda_min > 0 is certified.
+    t* >= 0 always (c = 0); t* > 0 iff a PSD stress of full rank exists. With early_positive,
+    stop as soon as some c with lambda_min > 0 is certified (first trying the projection of I).
     """
     d = fw.stress_basis.shape[1]
     scale = max(1.0, float(np.abs(fw.reduced_basis).max()) if d else 1.0)
+    start, s0 = np.zeros(d), -scale
+    if d:
+        c0 = projected_identity(fw)
+        c0 = c0 / max(np.linalg.norm(c0), 1e-300)
+        lam = float(np.linalg.eigvalsh(np.tensordot(c0, fw.reduced_basis, axes=1))[0])
+        if early_positive and lam > 1e-8 * scale:
+            return lam, c0, 0
+        # start inside the ball near the projection: far better conditioned than c = 0, where
+        # all r eigenvalues coincide
+        start, s0 = 0.5 * c0, 0.5 * lam - 0.5 * scale
 
     def stop(c, s, gap):
         if early_positive and s > 1e-8 * scale:
             return True
-        # certified: optimum <= s + gap < 0 (no PSD stress), or ~0 (degenerate)
-        return s + gap < -PSD_TOL * scale or (gap < PSD_TOL * scale)
+        return gap < PSD_TOL * scale  # optimum within [s, s + gap]: ~0 means no PSD stress
 
-    res = solve_barrier(fw, [LMI(1.0, -1.0, 0.0)], q=-1.0, c0=np.zeros(d), s0=-scale,
-                        ball=True, rel_tol=1e-7, abs_tol=1e-10, stop=stop)
+    try:
+        res = solve_barrier(fw, [LMI(1.0, -1.0, 0.0)], q=-1.0, c0=start, s0=s0,
+                            ball=True, rel_tol=1e-7, abs_tol=1e-10, stop=stop)
+    except FloatingPointError:
+        return _sdp_cvxpy(fw)
     return res.s, res.c, res.newton_steps
+
+
+def _sdp_cvxpy(fw: Framework) -> tuple[float, np.ndarray, int]:
+    """Fallback for numerical trouble in our barrier: the same reduced SDP in cvxpy + Clarabel."""
+    import cvxpy as cp
+
+    A = fw.reduced_basis
+    d, r = A.shape[0], A.shape[1]
+    c, t = cp.Variable(d), cp.Variable()
+    M = cp.reshape(A.reshape(d, r * r).T @ c, (r, r), order="C")
+    prob = cp.Problem(cp.Maximize(t), [(M + M.T) / 2 - t * np.eye(r) >> 0, cp.norm(c) <= 1])
+    prob.solve(solver=cp.CLARABEL)
+    return float(t.value), np.asarray(c.value), -1
 
 
 def sphere_lambda_min(fw: Framework, starts: int = 8) -> float | None:
@@ -98,10 +138,14 @@ def psd_route(fw: Framework, c1: np.ndarray, t1: float) -> tuple[np.ndarray, int
     c0 = c1 / t1 * 1.05  # A(c0) >= 1.05 I
     A0 = np.tensordot(c0, fw.reduced_basis, axes=1)
     tau0 = float(np.linalg.eigvalsh(A0)[-1]) * 1.1 + 0.1
-    res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0, s0=tau0,
-                        ball=False, rel_tol=1e-4, t0=10.0 / tau0)
-    w = fw.stress_basis @ res.c
-    return w / np.linalg.norm(w), res.newton_steps
+    try:
+        res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0,
+                            s0=tau0, ball=False, rel_tol=1e-4, t0=10.0 / tau0)
+        c, steps = res.c, res.newton_steps
+    except FloatingPointError:  # keep the certified stage-1 stress rather than fail
+        c, steps = c1, 0
+    w = fw.stress_basis @ c
+    return w / np.linalg.norm(w), steps
 
 
 def _gain_objective(A: np.ndarray, KU: np.ndarray) -> float:
