@@ -51,21 +51,13 @@ from swarmctl.control import (
 from swarmctl.errors import SwarmctlError
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
+from swarmctl.link.frames import Origin
 
 SCHEMA = "swarmctl.agent/1"
 
 
 class AgentError(SwarmctlError):
     """A settings file or run-time problem of one agent (names the file, field or agent)."""
-
-
-@dataclass(frozen=True)
-class Origin:
-    """The swarm frame's origin (ENU): WGS-84 latitude, longitude (deg) and altitude AMSL (m)."""
-
-    lat: float = 47.397742
-    lon: float = 8.545594
-    alt: float = 488.0
 
 
 @dataclass(frozen=True)
@@ -498,12 +490,9 @@ class AgentRuntime:
 
     # ---------------------------------------------------------------- vehicle
     def _connect_vehicle(self) -> None:
-        from swarmctl.link.vehicle import Origin as LinkOrigin
         from swarmctl.link.vehicle import Vehicle
 
-        o = self.s.origin
-        self.vehicle = Vehicle(self.s.vehicle, LinkOrigin(o.lat, o.lon, o.alt),
-                               self.s.shared_origin)
+        self.vehicle = Vehicle(self.s.vehicle, self.s.origin, self.s.shared_origin)
         self._closers.append(self.vehicle.close)
         self.vehicle.wait_heartbeat()
         rates = self.vehicle.request_telemetry(1.0 / self.s.control_period)

@@ -11,8 +11,18 @@ with R = 6378137 m and angles in radians.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 EARTH_RADIUS = 6378137.0
+
+
+@dataclass(frozen=True)
+class Origin:
+    """The swarm frame's origin (ENU): WGS-84 latitude, longitude (deg) and altitude AMSL (m)."""
+
+    lat: float = 47.397742
+    lon: float = 8.545594
+    alt: float = 488.0
 
 
 def ned_to_enu(n: float, e: float, d: float) -> tuple[float, float, float]:

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
-from swarmctl.link.frames import global_to_enu, ned_to_enu
+from swarmctl.link.frames import Origin, global_to_enu, ned_to_enu
 from swarmctl.link.transport import UdpTransport
 
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate (0x0DC7)
@@ -35,13 +34,6 @@ def _command_name(command: int) -> str:
         return mav.enums["MAV_CMD"][command].name
     except (KeyError, AttributeError):
         return f"command {command}"
-
-
-@dataclass(frozen=True)
-class Origin:
-    lat: float
-    lon: float
-    alt: float
 
 
 class Vehicle:
