@@ -35,7 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def generated_framework(n: int, m: int, seed: int = 0):
     """Generic points (Gaussian) and a universally rigid graph: complete if n <= 10, else
-    Delaunay + k nearest neighbours (k = 6 in 2D, 8 in 3D)."""
+    Delaunay + k nearest neighbours (k = 10 in 2D as in the shared set, 8 in 3D)."""
     import scipy.spatial
 
     rng = np.random.default_rng(seed + 1000 * m + n)
@@ -47,7 +47,7 @@ def generated_framework(n: int, m: int, seed: int = 0):
         for a in range(len(s)):
             for b in range(a + 1, len(s)):
                 edges.add((int(min(s[a], s[b])), int(max(s[a], s[b]))))
-    k = 6 if m == 2 else 8
+    k = 10 if m == 2 else 8
     _, idx = scipy.spatial.cKDTree(P).query(P, k + 1)
     for i in range(n):
         for j in idx[i, 1:]:

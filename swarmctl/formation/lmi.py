@@ -95,7 +95,8 @@ class BarrierResult:
 
 def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: float, *,
                   ball: bool, rel_tol: float = 1e-6, abs_tol: float = 1e-9,
-                  t0: float = 1.0, growth: float = 30.0, max_newton: int = 400,
+                  t0: float = 1.0, growth: float = 10.0, max_newton: int = 600,
+                  inner: int = 80,
                   stop=None) -> BarrierResult:
     """Minimise q*s subject to the LMIs (and |c| <= 1 if ball) from a strictly feasible start.
 
@@ -108,7 +109,8 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
     steps = 0
     while True:
         # centring: Newton on  tb*q*s + barrier
-        for _ in range(60):
+        centred = False
+        for _ in range(inner):
             g = np.zeros(data.d + 1)
             H = np.zeros((data.d + 1, data.d + 1))
             g[-1] = tb * q
@@ -145,6 +147,7 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
             steps += 1
             # approximate centring is enough on a long-step path (tight only at the end)
             if dec2 / 2.0 < 0.05:
+                centred = True
                 break
             # backtracking line search on the centring objective
             f0 = tb * q * s + _barrier(data, lmis, ball, c, s)
@@ -160,10 +163,15 @@ def solve_barrier(fw: Framework, lmis: list[LMI], q: float, c0: np.ndarray, s0: 
                 # Continuing would trust an uncentred point's gap bound, so say so instead.
                 if dec2 > 1e-3:
                     raise FloatingPointError("line search failed (ill-conditioned Newton system)")
+                centred = True
                 break
             c, s = cn, sn
             if steps >= max_newton:
                 return BarrierResult(c, s, nu / tb, steps, "max_newton")
+        if not centred:  # the gap bound nu / tb holds only on the central path
+            if steps >= max_newton:
+                raise FloatingPointError("barrier method did not converge")
+            continue
         gap = nu / tb
         if stop is not None and stop(c, s, gap):
             return BarrierResult(c, s, gap, steps, "stop")
