@@ -25,7 +25,7 @@ modes:
     description: rotation about x at 0.2 rad/s
     kappa: {rx: 0.2}
   tumble:
-    description: rotation about the axis (1, 1, 1) at 0.2 rad/s
+    description: rotation at 0.2 rad/s about the axis (1, 1, 1) through agent 1 (escort)
     preset: escort
     agent: 1
     omega: [0.1155, 0.1155, 0.1155]
