@@ -140,7 +140,7 @@ def psd_route(fw: Framework, c1: np.ndarray, t1: float) -> tuple[np.ndarray, int
     tau0 = float(np.linalg.eigvalsh(A0)[-1]) * 1.1 + 0.1
     try:
         res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0,
-                            s0=tau0, ball=False, rel_tol=1e-4, t0=10.0 / tau0)
+                            s0=tau0, ball=False, rel_tol=1e-3, t0=10.0 / tau0)
         c, steps = res.c, res.newton_steps
     except FloatingPointError:  # keep the certified stage-1 stress rather than fail
         c, steps = c1, 0

@@ -47,7 +47,7 @@ def test_best_conditioned_beats_plain_sdp_ratio(fw: Framework) -> None:
     w1 = fw.stress_basis @ c1
     ev1 = np.linalg.eigvalsh(fw.reduced(w1))
     sd = design_stress(fw)
-    assert sd.ratio >= ev1[0] / ev1[-1] - 1e-4
+    assert sd.ratio >= ev1[0] / ev1[-1] * (1 - 2e-3)  # stage 2 stops at 1e-3 relative gap
     # and the plain SDP optimum is at least the designed stress's lambda_min (it maximises it)
     assert t1 >= sd.margin - 1e-6
 
