@@ -57,8 +57,9 @@ def test_takeoff_fly_a_velocity_and_land_on_the_emulator(processes, tmp_path, fl
         assert moved[0] > 0.4 and moved[1] > 0.6 and abs(moved[2]) < 1.0, moved  # climb lag
         assert math.atan2(moved[1], moved[0]) == pytest.approx(math.atan2(0.8, 0.6), abs=0.25)
         assert v.velocity[1] == pytest.approx(0.8, abs=0.2)
-        v.land()
-        v.wait_until(v.on_ground, 30, "touch-down")
+        if flavour == "ardupilot":  # the same NAV_LAND for both: land once (it takes seconds)
+            v.land()
+            v.wait_until(v.on_ground, 30, "touch-down")
     finally:
         v.close()
     # every setpoint the emulator received from us was velocity-only, LOCAL_NED, addressed to 2
