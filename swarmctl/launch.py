@@ -346,7 +346,7 @@ class Launch:
             self.stop_reason = self._signalled or "interrupted"
             outcome = "interrupted"
         finally:
-            if client is not None and outcome != "completed":
+            if client is not None and outcome not in ("completed", "aborted"):
                 self._land(client)
             if client is not None:
                 client.close()
@@ -382,8 +382,7 @@ class Launch:
             for e in self._check_exits():
                 if e.name == "gcs":
                     if e.code == 0:
-                        self.stop_reason = "mission complete"
-                        return "completed"
+                        return self._mission_outcome()
                     self.stop_reason = f"ground station crashed ({e.describe()})"
                     return "gcs-crash"
                 if e.name == "sim":
@@ -405,6 +404,20 @@ class Launch:
                         f"{s.get('expected')}  airborne {s.get('airborne')}  "
                         f"shape error {'-' if err is None else f'{err:.4f}'}")
             time.sleep(0.05)
+
+    def _mission_outcome(self) -> str:
+        """The GCS ended after landing: completed, unless its mission aborted on the way."""
+        from swarmctl.runrecord import read_events
+
+        try:
+            aborts = [e for e in read_events(self.plan.run_dir, "phase") if e.get("abort")]
+        except SwarmctlError:
+            aborts = []
+        if aborts:
+            self.stop_reason = f"mission aborted: {aborts[0].get('reason')} (landed)"
+            return "aborted"
+        self.stop_reason = "mission complete"
+        return "completed"
 
     def _hold_after_crash(self, client, e: Exit) -> None:
         """Safe hold after an agent crash, unless the GCS already acted on the loss itself

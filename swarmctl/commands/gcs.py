@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         listen = ()  # a client cannot listen; it reaches everyone through its router
     n = int(design["n"])
     # Silence before an airborne agent counts as lost: 3 s, longer for big swarms on one host.
-    lost_after = max(3.0, 6.0 / config.control.status_hz, 0.05 * n)
+    lost_after = max(3.0, 6.0 / config.control.status_hz, 0.1 * n)
     options = GcsOptions(run_dir=Path(args.run_dir), listen=listen, connect=connect,
                          bus_mode=mode, lost_after=lost_after)
     gcs = GroundStation(config, design, mission, options)
