@@ -41,9 +41,15 @@ class _Data:
         self.A = fw.reduced_basis  # (d, r, r)
         self.r = self.U.shape[1]
         self.d = self.N.shape[1]
+        self.fw = fw
 
     def a_of(self, c: np.ndarray) -> np.ndarray:
-        return np.tensordot(c, self.A, axes=1)
+        """A(c) = U2^T L(N c) U2 (cheaper than summing the d stacked A_k when d > r)."""
+        if self.d <= self.r:
+            return np.tensordot(c, self.A, axes=1)
+        X = self.fw.laplacian(self.N @ c)
+        A = self.U.T @ X @ self.U
+        return (A + A.T) / 2.0
 
 
 def _terms(data: _Data, X: np.ndarray):

@@ -54,7 +54,7 @@ def abscissa(Ak: np.ndarray, M: np.ndarray, h: float) -> float:
     return float(np.linalg.eigvals(M - h * Ak).real.max())
 
 
-def largest_root(Ak: np.ndarray, M: np.ndarray, shift: float = 0.0, rtol: float = 1e-6) -> float:
+def largest_root(Ak: np.ndarray, M: np.ndarray, shift: float = 0.0, rtol: float = 1e-5) -> float:
     """Largest h with alpha(h) >= -shift (0 if alpha(h) < -shift for every h >= 0)."""
     f = lambda h: abscissa(Ak, M, h) + shift
     if shift == 0.0 and np.abs(M).max() == 0.0:
