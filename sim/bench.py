@@ -27,8 +27,8 @@ LPN_ID = 32
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--vehicles", default="10,100,200,500",
-                        help="comma-separated fleet sizes (default 10,100,200,500)")
+    parser.add_argument("--vehicles", default="10,100,500,1000,2000",
+                        help="comma-separated fleet sizes (default 10,100,500,1000,2000)")
     parser.add_argument("--seconds", type=float, default=8.0, help="measurement window per N")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds before measuring")
     parser.add_argument("--cpu", type=int, default=0, help="core the emulator is pinned to")

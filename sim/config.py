@@ -90,7 +90,7 @@ VEHICLE_KEYS = {"sysid", "home", "yaw", "ports", "faults", "rates"}
 FAULT_KEYS = set(Faults.__dataclass_fields__)
 PORT_KEYS = {"client", "gcs", "local", "gcs_local"}
 
-MAX_VEHICLES = 1000
+MAX_VEHICLES = 2000
 DEFAULTS: dict[str, Any] = {"flavour": "ardupilot", "spacing": 3.0, "base_port": 14540,
                             "gcs_port": 14550, "local_base": 14580, "gcs_local_base": 18570,
                             "control_port": 0, "tick_rate": 100.0, "truth_rate": 20.0,

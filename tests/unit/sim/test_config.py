@@ -93,4 +93,4 @@ def test_arbitrary_input_gives_a_config_or_a_sim_error(data):
         cfg = build(data)
     except SimError:
         return
-    assert 1 <= len(cfg.vehicles) <= 1000
+    assert 1 <= len(cfg.vehicles) <= 2000
