@@ -2,6 +2,8 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# one BLAS thread per process: faster on 2 shared cores (many agent processes, small matrices)
+export OPENBLAS_NUM_THREADS ?= 1
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)

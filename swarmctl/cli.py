@@ -11,13 +11,13 @@ import sys
 
 # name -> (module, one-line help). Each module defines `configure(parser)` and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "design": ("swarmctl.commands.design", "design stress weights, motions and gains for a formation"),
-    "simulate": ("swarmctl.commands.simulate", "offline closed-loop simulation of a formation mode"),
+    "design": ("swarmctl.commands.design", "design stress weights, motions and gain"),
+    "simulate": ("swarmctl.commands.simulate", "offline closed-loop simulation of a mode"),
     "figures": ("swarmctl.commands.figures", "reproduce the paper's figures (and a 3D one)"),
     "sim": ("swarmctl.commands.sim", "run the MAVLink multicopter emulator"),
     "agent": ("swarmctl.commands.agent", "run one formation agent process"),
     "gcs": ("swarmctl.commands.gcs", "run the ground station process"),
-    "run": ("swarmctl.commands.run", "launch emulator, ground station and agents for a swarm config"),
+    "run": ("swarmctl.commands.run", "launch emulator, GCS and agents of a swarm"),
     "demo": ("swarmctl.commands.demo", "fly the paper's 8-agent demo mission and plot it"),
     "mode": ("swarmctl.commands.mode", "ask the ground station to switch the swarm's mode"),
     "status": ("swarmctl.commands.status", "live table of the running swarm"),

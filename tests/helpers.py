@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 
+
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     """A port on 127.0.0.1 that is free right now for UDP (default) or TCP."""
     with socket.socket(socket.AF_INET, kind) as s:
