@@ -41,6 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hold", type=float, default=15.0, help="seconds of steady flight")
     parser.add_argument("--keep", action="store_true", help="keep the run directories")
     parser.add_argument("--out", help="write the results as JSON here")
+    parser.add_argument("--formation", action="append", default=[], metavar="FILE",
+                        help="formation file to fly for the size equal to its agent count "
+                             "(repeatable), instead of the default one for that size")
 
 
 def generic_formation(n: int, seed: int, path: Path) -> Path:
@@ -126,7 +129,9 @@ def _percentiles(x: np.ndarray) -> tuple[float, float]:
     return float(np.percentile(x, 50)), float(np.percentile(x, 99))
 
 
-def bench_formation(n: int, workdir: Path) -> Path:
+def bench_formation(n: int, workdir: Path, chosen: dict[int, Path] | None = None) -> Path:
+    if chosen and n in chosen:
+        return chosen[n]
     shipped = ROOT / "configs" / "bench" / f"rand_n{n}.yaml"
     if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
         return ROOT / "configs" / "paper8.yaml"
@@ -226,10 +231,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
           f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8}", flush=True)
+    from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
 
+    chosen = {len(load_formation(f).reference): Path(f) for f in args.formation}
     for n in sizes:
-        formation = bench_formation(n, base)
+        formation = bench_formation(n, base, chosen)
         t = time.monotonic()
         design = compute_design(formation)
         print(f"  N={n}: {formation.name} designed in {time.monotonic() - t:.1f} s "
