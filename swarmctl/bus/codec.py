@@ -227,6 +227,14 @@ class _Reader:
             raise DecodeError(f"{len(self.buf) - self.pos} trailing bytes")
 
 
+def _enum(kind, value: int, what: str):
+    """value as a member of the IntEnum `kind`, or DecodeError naming what it was."""
+    try:
+        return kind(value)
+    except ValueError as exc:
+        raise DecodeError(f"unknown {what} {value}") from exc
+
+
 def _check_header(buf: bytes, kind: MsgType | None = None) -> MsgType:
     if len(buf) < _HEADER.size:
         raise DecodeError("payload shorter than the header")
@@ -235,10 +243,7 @@ def _check_header(buf: bytes, kind: MsgType | None = None) -> MsgType:
         raise DecodeError("foreign payload (bad magic)")
     if version != VERSION:
         raise DecodeError(f"message version {version}, this build reads version {VERSION}")
-    try:
-        found = MsgType(mtype)
-    except ValueError as exc:
-        raise DecodeError(f"unknown message type {mtype}") from exc
+    found = _enum(MsgType, mtype, "message type")
     if kind is not None and found != kind:
         raise DecodeError(f"expected a {kind.name} message, got {found.name}")
     return found
@@ -350,10 +355,7 @@ def _decode_mode_body(r: _Reader) -> ModeCommand:
         raise DecodeError("non-finite time in MODE")
     if dim not in (2, 3):
         raise DecodeError(f"MODE dimension {dim}, expected 2 or 3")
-    try:
-        cmd = Command(command)
-    except ValueError as exc:
-        raise DecodeError(f"unknown command {command} in MODE") from exc
+    cmd = _enum(Command, command, "MODE command")
     if cmd == Command.EXIT:
         raise DecodeError("EXIT is not a mode command")
     name = r.str8()
@@ -377,10 +379,7 @@ def decode_status(payload: object) -> AgentStatus:
     r = _Reader(buf, _HEADER.size)
     head = r.unpack(_STATUS_HEAD)
     aid, seq, t, phase, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, n_stale = head
-    try:
-        ph = Phase(phase)
-    except ValueError as exc:
-        raise DecodeError(f"unknown phase {phase} in STATUS") from exc
+    ph = _enum(Phase, phase, "STATUS phase")
     if not math.isfinite(t):
         raise DecodeError("non-finite time in STATUS")
     stale = r.unpack(struct.Struct(f"<{n_stale}H"))
@@ -394,10 +393,7 @@ def decode_request(payload: object) -> Request:
     _check_header(buf, MsgType.REQUEST)
     r = _Reader(buf, _HEADER.size)
     seq, t, kind, n_params = r.unpack(_REQUEST_HEAD)
-    try:
-        k = RequestKind(kind)
-    except ValueError as exc:
-        raise DecodeError(f"unknown request kind {kind}") from exc
+    k = _enum(RequestKind, kind, "request kind")
     name = r.str8()
     params = []
     for _ in range(n_params):
@@ -425,10 +421,7 @@ def decode_command(payload: object) -> AgentCommand:
     _check_header(buf, MsgType.COMMAND)
     r = _Reader(buf, _HEADER.size)
     seq, t, command, target = r.unpack(_COMMAND)
-    try:
-        cmd = Command(command)
-    except ValueError as exc:
-        raise DecodeError(f"unknown command {command}") from exc
+    cmd = _enum(Command, command, "command")
     r.end()
     return AgentCommand(seq, t, cmd, target)
 
