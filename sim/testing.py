@@ -45,3 +45,11 @@ def control(address: str, command: str, timeout: float = 5.0) -> dict:
         s.sendto(command.encode(), (host, int(port)))
         data, _ = s.recvfrom(65535)
     return json.loads(data)
+
+
+def read_truth(run_dir: Path) -> list[dict[str, str]]:
+    """The rows of a run's truth.csv (one dict per row, values as written)."""
+    import csv
+
+    with open(Path(run_dir) / "truth.csv", newline="") as f:
+        return list(csv.DictReader(f))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.testing import emulator_command, read_ready, write_config
+from sim.testing import emulator_command, read_ready, read_truth, write_config
 from tests.helpers import free_udp_port
 
 pytestmark = pytest.mark.e2e
@@ -82,8 +82,7 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
         proxy.kill()
     sim.terminate()
     assert sim.wait(timeout=15) == 0
-    with open(tmp_path / "run" / "truth.csv") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_truth(tmp_path / "run")
     top = max(float(r["up"]) for r in rows)
     assert 2.7 < top < 3.3, top
     north = max(float(r["north"]) for r in rows)

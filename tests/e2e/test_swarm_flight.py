@@ -14,6 +14,7 @@ over 4 s; same-tick switching; setpoint mask/frame/target/rate +-10 %.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -114,9 +115,9 @@ def bad_inputs(run_dir: Path) -> dict:
     return out
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    d = tmp_path_factory.mktemp("flight")
+@contextlib.contextmanager
+def launched_swarm(d: Path):
+    """`swarmctl run` of the 8-agent test swarm in d, once it flies consensus; stopped on exit."""
     run_dir = d / "run"
     cfg, design = _write_inputs(d)
     group = ProcessGroup()
@@ -125,14 +126,21 @@ def flight(tmp_path_factory):
         proc = group.start(launch_args(d, cfg, design, run_dir), stdout=log,
                            stderr=subprocess.STDOUT)
         wait_phase(run_dir, "consensus", 150)
+        yield proc, run_dir
+    finally:
+        group.stop_all()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    d = tmp_path_factory.mktemp("flight")
+    with launched_swarm(d) as (proc, run_dir):
         bad = bad_inputs(run_dir)
         code = proc.wait(timeout=150)
         info = json.loads((run_dir / "run.json").read_text())
         yield {"run_dir": run_dir, "code": code, "bad": bad, "info": info,
                "log": (d / "launcher.log").read_text()}
-    finally:
-        group.stop_all()
-        log.close()
 
 
 def _truth(run_dir: Path):

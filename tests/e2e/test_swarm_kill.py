@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -15,8 +14,7 @@ import psutil
 import pytest
 
 from swarmctl.runrecord import RunLayout, read_csv, read_events
-from tests.e2e.test_swarm_flight import _truth, _write_inputs, launch_args, wait_phase
-from tests.helpers import ProcessGroup
+from tests.e2e.test_swarm_flight import _truth, launched_swarm
 
 pytestmark = pytest.mark.e2e
 VICTIM = 3
@@ -25,14 +23,7 @@ VICTIM = 3
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
     d = tmp_path_factory.mktemp("kill")
-    run_dir = d / "run"
-    cfg, design = _write_inputs(d)
-    group = ProcessGroup()
-    log = open(d / "launcher.log", "w")
-    try:
-        proc = group.start(launch_args(d, cfg, design, run_dir), stdout=log,
-                           stderr=subprocess.STDOUT)
-        wait_phase(run_dir, "consensus", 150)
+    with launched_swarm(d) as (proc, run_dir):
         time.sleep(1.0)
         info = json.loads((run_dir / "run.json").read_text())
         pid = info["pids"][f"agent-{VICTIM}"]
@@ -44,9 +35,6 @@ def killed(tmp_path_factory):
         info = json.loads((run_dir / "run.json").read_text())
         yield {"run_dir": run_dir, "t_kill": t_kill, "code": code, "info": info,
                "design": json.loads(RunLayout(run_dir).design.read_text())}
-    finally:
-        group.stop_all()
-        log.close()
 
 
 def test_5_neighbours_detect_within_stale_after(killed):
