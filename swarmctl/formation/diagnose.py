@@ -1,7 +1,7 @@
 """Diagnoses for frameworks without a usable stress, and edges that would fix them.
 
 A suggestion is verified, never guessed: an edge set is offered only if the augmented framework
-passes the plain SDP test (lambda_min > 0 for some unit stress, i.e. universally rigid).
+has a positive definite reduced stress (the PSD route's SDP: universally rigid).
 """
 
 from __future__ import annotations
@@ -13,14 +13,10 @@ from swarmctl.formation.framework import Framework
 
 
 def _universally_rigid(fw: Framework) -> bool:
-    from swarmctl.formation.stress import PSD_TOL, sdp_lambda_min
+    from swarmctl.formation.stress import conditioning_sdp
 
     fw.check_structure()
-    r = fw.n - fw.m - 1
-    if fw.stress_basis.shape[1] == 0 or fw.stress_rank < r:
-        return False
-    t, _, _ = sdp_lambda_min(fw, early_positive=True)
-    return t > PSD_TOL * max(1.0, float(np.abs(fw.reduced_basis).max()))
+    return conditioning_sdp(fw).status == "optimal"  # s* > 0 implies full stress rank
 
 
 def missing_edges_by_length(fw: Framework) -> list[tuple[int, int]]:

@@ -241,14 +241,13 @@ class Framework:
     @cached_property
     def stress_rank(self) -> int:
         """Largest rank of U2^T L U2 over the stress space (a random combination attains it)."""
-        A = self.reduced_basis
-        if A.shape[0] == 0:
+        N = self.stress_basis
+        if N.shape[1] == 0:
             return 0
         rng = np.random.default_rng(12345)
         best = 0
         for _ in range(2):
-            c = rng.standard_normal(A.shape[0])
-            M = np.tensordot(c, A, axes=1)
+            M = self.reduced(N @ rng.standard_normal(N.shape[1]))
             s = np.linalg.svd(M, compute_uv=False)
             best = max(best, int((s > 1e-8 * max(s.max(), TOL)).sum()))
         return best

@@ -1,13 +1,15 @@
 """Stress weights w (L = B diag(w) B^T, L P̄ = 0) by one of two routes (paper-notes §2).
 
-PSD route (universally rigid frameworks, Zhao 2018 / Lin 2016). With w = N c over the stress space
-and A(c) = U2^T L(N c) U2:
-  1. t* = max { t : A(c) >= t I, |c| <= 1 }   (the plain SDP; t* > 0 iff a PSD stress of full rank
-     n - m - 1 exists, i.e. the framework is universally rigid);
-  2. if t* > 0, the best-conditioned stress  min { tau : I <= A(c) <= tau I }, which maximises the
-     scale-free ratio lambda_min / lambda_max of the non-zero spectrum of L: that ratio sets the
-     convergence rate reachable at the largest stable control step.
-Both are solved on the reduced problem with our own barrier method (swarmctl.formation.lmi).
+PSD route (universally rigid frameworks, Zhao 2018 / Lin 2016). With A(w) = U2^T L(w) U2 over the
+stress space, one SDP (swarmctl.formation.lmi, our primal-dual interior-point method)
+
+    s* = max { s : s I <= A(w) <= I }
+
+is the best scale-free ratio lambda_min / lambda_max of the non-zero spectrum of L (that ratio
+sets the convergence rate reachable at the largest stable control step), and s* > 0 iff a PSD
+stress of full rank n - m - 1 exists, i.e. the framework is universally rigid: deciding the route
+and designing the weights is the same solve. The plain SDP of the literature (max lambda_min of a
+unit stress) is kept as `sdp_lambda_min` for comparison.
 
 Gain route (globally but not universally rigid, e.g. the paper's printed example): choose a
 diagonal K = diag(k_i) with RMS 1 (mean k_i^2 = 1), and a unit stress w = N c maximising the margin
@@ -24,7 +26,7 @@ import numpy as np
 import scipy.optimize
 
 from swarmctl.formation.framework import Framework
-from swarmctl.formation.lmi import LMI, solve_barrier
+from swarmctl.formation.lmi import SDPResult, solve_conditioning
 
 # A stress whose lambda_min(A) is below this (relative to lambda_max) is not "strictly" PSD.
 PSD_TOL = 1e-7
@@ -53,54 +55,38 @@ def nonzero_spectrum(fw: Framework, weights: np.ndarray, gains: np.ndarray) -> n
     return np.linalg.eigvals(A @ (U.T @ (gains[:, None] * U)))
 
 
-def projected_identity(fw: Framework) -> np.ndarray:
-    """c minimising ||A(c) - I||_F: a cheap guess at a positive definite stress.
-
-    Normal equations in edge space: tr(A_k A_l) = N^T ((C^T C) o (C^T C)) N, tr A_k = N^T
-    diag(C^T C), C = U2^T B.
-    """
-    N, U = fw.stress_basis, fw.u_perp
-    C = U.T @ fw.incidence
-    G = C.T @ C
-    H = N.T @ ((G * G) @ N)
-    rhs = N.T @ np.diag(G)
-    return np.linalg.lstsq(H, rhs, rcond=None)[0]
-
-
-def sdp_lambda_min(fw: Framework, early_positive: bool = False) -> tuple[float, np.ndarray, int]:
-    """t* = max lambda_min(U2^T L(N c) U2) over |c| <= 1, and its c (stage 1).
-
-    t* >= 0 always (c = 0); t* > 0 iff a PSD stress of full rank exists. With early_positive,
-    stop as soon as some c with lambda_min > 0 is certified (first trying the projection of I).
-    """
-    d = fw.stress_basis.shape[1]
-    scale = max(1.0, float(np.abs(fw.reduced_basis).max()) if d else 1.0)
-    start, s0 = np.zeros(d), -scale
-    if d:
-        c0 = projected_identity(fw)
-        c0 = c0 / max(np.linalg.norm(c0), 1e-300)
-        lam = float(np.linalg.eigvalsh(np.tensordot(c0, fw.reduced_basis, axes=1))[0])
-        if early_positive and lam > 1e-8 * scale:
-            return lam, c0, 0
-        # start inside the ball near the projection: far better conditioned than c = 0, where
-        # all r eigenvalues coincide
-        start, s0 = 0.5 * c0, 0.5 * lam - 0.5 * scale
-
-    def stop(c, s, gap):
-        if early_positive and s > 1e-8 * scale:
-            return True
-        return gap < PSD_TOL * scale  # optimum within [s, s + gap]: ~0 means no PSD stress
-
+def conditioning_sdp(fw: Framework) -> SDPResult:
+    """s* = max lambda_min / lambda_max over stresses (PSD route, lmi.py); cvxpy if it fails."""
     try:
-        res = solve_barrier(fw, [LMI(1.0, -1.0, 0.0)], q=-1.0, c0=start, s0=s0,
-                            ball=True, rel_tol=1e-7, abs_tol=1e-10, stop=stop)
+        return solve_conditioning(fw, psd_tol=PSD_TOL)
     except FloatingPointError:
-        return _sdp_cvxpy(fw)
-    return res.s, res.c, res.newton_steps
+        return _conditioning_cvxpy(fw)
 
 
-def _sdp_cvxpy(fw: Framework) -> tuple[float, np.ndarray, int]:
-    """Fallback for numerical trouble in our barrier: the same reduced SDP in cvxpy + Clarabel."""
+def _conditioning_cvxpy(fw: Framework) -> SDPResult:
+    """Fallback for numerical trouble in our solver: the same reduced SDP in cvxpy + Clarabel."""
+    import cvxpy as cp
+
+    A = fw.reduced_basis
+    d, r = A.shape[0], A.shape[1]
+    c, s = cp.Variable(d), cp.Variable()
+    M = cp.reshape(A.reshape(d, r * r).T @ c, (r, r), order="C")
+    M = (M + M.T) / 2
+    prob = cp.Problem(cp.Maximize(s), [M - s * np.eye(r) >> 0, np.eye(r) - M >> 0])
+    prob.solve(solver=cp.CLARABEL)
+    w = fw.stress_basis @ np.asarray(c.value)
+    ev = np.linalg.eigvalsh(fw.reduced(w))
+    lower = float(ev[0] / ev[-1]) if ev[-1] > 0 else 0.0
+    status = "optimal" if lower > PSD_TOL else "no_psd"
+    return SDPResult(w, lower, float(prob.value), -1, status)
+
+
+def sdp_lambda_min(fw: Framework) -> tuple[float, np.ndarray]:
+    """The plain SDP of the literature, for comparison: t* = max lambda_min(U2^T L(N c) U2)
+    over |c| <= 1 (cvxpy + Clarabel on the reduced problem), and its c.
+
+    t* >= 0 always (c = 0); t* > 0 iff a PSD stress of full rank exists.
+    """
     import cvxpy as cp
 
     A = fw.reduced_basis
@@ -109,7 +95,7 @@ def _sdp_cvxpy(fw: Framework) -> tuple[float, np.ndarray, int]:
     M = cp.reshape(A.reshape(d, r * r).T @ c, (r, r), order="C")
     prob = cp.Problem(cp.Maximize(t), [(M + M.T) / 2 - t * np.eye(r) >> 0, cp.norm(c) <= 1])
     prob.solve(solver=cp.CLARABEL)
-    return float(t.value), np.asarray(c.value), -1
+    return float(t.value), np.asarray(c.value)
 
 
 def sphere_lambda_min(fw: Framework, starts: int = 8) -> float | None:
@@ -117,10 +103,10 @@ def sphere_lambda_min(fw: Framework, starts: int = 8) -> float | None:
 
     Unlike the ball problem this is negative when no PSD stress exists (non-convex: multi-start).
     """
-    Ab = fw.reduced_basis
-    d = Ab.shape[0]
+    d = fw.stress_basis.shape[1]
     if d == 0 or d > 8:
         return None
+    Ab = fw.reduced_basis
     f = lambda c: -np.linalg.eigvalsh(np.tensordot(c / np.linalg.norm(c), Ab, axes=1))[0]
     if d == 1:
         return float(max(-f(np.ones(1)), -f(-np.ones(1))))
@@ -131,21 +117,6 @@ def sphere_lambda_min(fw: Framework, starts: int = 8) -> float | None:
                                     options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 2000})
         best = max(best, -r.fun)
     return float(best)
-
-
-def psd_route(fw: Framework, c1: np.ndarray, t1: float) -> tuple[np.ndarray, int]:
-    """Best-conditioned PSD stress (stage 2) started from the stage-1 point: returns unit w."""
-    c0 = c1 / t1 * 1.05  # A(c0) >= 1.05 I
-    A0 = np.tensordot(c0, fw.reduced_basis, axes=1)
-    tau0 = float(np.linalg.eigvalsh(A0)[-1]) * 1.1 + 0.1
-    try:
-        res = solve_barrier(fw, [LMI(1.0, 0.0, -1.0), LMI(-1.0, 1.0, 0.0)], q=1.0, c0=c0,
-                            s0=tau0, ball=False, rel_tol=1e-3, t0=10.0 / tau0)
-        c, steps = res.c, res.newton_steps
-    except FloatingPointError:  # keep the certified stage-1 stress rather than fail
-        c, steps = c1, 0
-    w = fw.stress_basis @ c
-    return w / np.linalg.norm(w), steps
 
 
 def _gain_objective(A: np.ndarray, KU: np.ndarray) -> float:
@@ -254,18 +225,19 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
 
     fw.check_structure()
     r = fw.n - fw.m - 1
-    if fw.stress_basis.shape[1] == 0 or fw.stress_rank < r:
+    # s* > 0 certifies full stress rank, so the rank check (an SVD) is needed only without it
+    sdp = conditioning_sdp(fw)
+    psd = sdp.status == "optimal"
+    if not psd and (fw.stress_basis.shape[1] == 0 or fw.stress_rank < r):
         raise no_stress_error(fw, "rank")
-    t1, c1, it1 = sdp_lambda_min(fw, early_positive=True)
-    scale = max(1.0, float(np.abs(fw.reduced_basis).max()))
-    if t1 > PSD_TOL * scale and route in ("auto", "psd"):
-        w, it2 = psd_route(fw, c1, t1)
+    if psd and route in ("auto", "psd"):
+        w = sdp.weights / np.linalg.norm(sdp.weights)
         ev = nonzero_spectrum(fw, w, np.ones(fw.n)).real
         reason = (f"universally rigid: a positive semidefinite stress of full rank {r} exists; "
                   f"weights chosen for the best lambda_min/lambda_max of its non-zero spectrum")
         return StressDesign(w, np.ones(fw.n), "psd", reason, float(ev.min()), float(ev.max()),
-                            None, it1 + it2)
-    best = sphere_lambda_min(fw) if t1 <= PSD_TOL * scale else None
+                            None, sdp.iterations)
+    best = None if psd else sphere_lambda_min(fw)
     if route == "psd":
         raise no_stress_error(fw, "psd", best)
     w, k, margin = gain_route(fw, seed)
@@ -276,10 +248,10 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
         "lambda_min <= 0 for every stress"
     why = (f"not universally rigid: no positive semidefinite stress ({lam}), but a stress of "
            f"full rank {r} exists (globally rigid): diagonal gains K make every non-zero "
-           f"eigenvalue of K L positive" if t1 <= PSD_TOL * scale else "gain route requested")
-    if t1 <= PSD_TOL * scale and fw.n <= 16:
+           f"eigenvalue of K L positive" if not psd else "gain route requested")
+    if not psd and fw.n <= 16:
         from swarmctl.formation.diagnose import describe_fix, suggest_edges
 
         why += f"; {describe_fix(suggest_edges(fw))} for the PSD route (K = I)"
     return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), best,
-                        it1)
+                        sdp.iterations)

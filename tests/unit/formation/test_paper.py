@@ -24,7 +24,7 @@ def test_paper8_has_no_psd_stress_and_takes_the_gain_route() -> None:
 def test_zhao8_relabelling_is_universally_rigid() -> None:
     d = zhao8()
     assert d.route == "psd"
-    t, _, _ = sdp_lambda_min(d.framework)
+    t, _ = sdp_lambda_min(d.framework)
     assert t == pytest.approx(0.135, abs=2e-3)
 
 

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmctl.formation.framework import Framework
+from swarmctl.formation.lmi import solve_conditioning
 from swarmctl.formation.stress import (
     design_stress,
     nonzero_spectrum,
@@ -43,29 +44,60 @@ def test_psd_stress_equilibrium_and_kernel_is_S(fw: Framework) -> None:
 @settings(max_examples=8, deadline=None)
 @given(frameworks)
 def test_best_conditioned_beats_plain_sdp_ratio(fw: Framework) -> None:
-    t1, c1, _ = sdp_lambda_min(fw)
+    t1, c1 = sdp_lambda_min(fw)
     w1 = fw.stress_basis @ c1
     ev1 = np.linalg.eigvalsh(fw.reduced(w1))
     sd = design_stress(fw)
-    assert sd.ratio >= ev1[0] / ev1[-1] * (1 - 2e-3)  # stage 2 stops at 1e-3 relative gap
+    assert sd.ratio >= ev1[0] / ev1[-1] * (1 - 2e-3)  # our solver stops at 1e-3 relative gap
     # and the plain SDP optimum is at least the designed stress's lambda_min (it maximises it)
     assert t1 >= sd.margin - 1e-6
 
 
-def test_barrier_method_matches_cvxpy_clarabel() -> None:
+def _cvxpy_conditioning(fw: Framework) -> float:
+    """max s : s I <= A(c) <= I, by cvxpy + Clarabel on the stacked reduced basis."""
     cp = pytest.importorskip("cvxpy")
-    pts = random_points(3, 9, 2)
-    edges = [(i, j) for i in range(9) for j in range(i + 1, 9) if (i + 2 * j) % 4 != 0]
-    fw = Framework(pts, edges)
-    t1, _, _ = sdp_lambda_min(fw)
     A = fw.reduced_basis
-    c = cp.Variable(A.shape[0])
-    t = cp.Variable()
+    c, s = cp.Variable(A.shape[0]), cp.Variable()
     M = sum(c[k] * A[k] for k in range(A.shape[0]))
-    prob = cp.Problem(cp.Maximize(t), [(M + M.T) / 2 - t * np.eye(A.shape[1]) >> 0,
-                                       cp.norm(c) <= 1])
+    M = (M + M.T) / 2
+    eye = np.eye(A.shape[1])
+    prob = cp.Problem(cp.Maximize(s), [M - s * eye >> 0, eye - M >> 0])
     prob.solve(solver=cp.CLARABEL)
-    assert t1 == pytest.approx(prob.value, rel=1e-4, abs=1e-6)
+    return float(prob.value)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000), st.integers(6, 12), st.sampled_from([2, 3]),
+       st.floats(0.3, 1.0))
+def test_interior_point_matches_cvxpy_and_certifies_its_bound(seed, n, m, density) -> None:
+    """Universally rigid or not (random sparse graphs give both), our primal-dual solver finds
+    the optimum of max s: s I <= A(w) <= I that cvxpy + Clarabel finds, and its weights are a
+    certificate: s I <= A(w) <= I holds for the returned w."""
+    rng = np.random.default_rng(seed)
+    pts = random_points(seed, n, m)
+    edges = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < density]
+    fw = Framework(pts, edges)
+    if fw.stress_basis.shape[1] == 0:
+        return
+    res = solve_conditioning(fw)
+    ref = _cvxpy_conditioning(fw)
+    ev = np.linalg.eigvalsh(fw.reduced(res.weights))
+    assert ev[-1] <= 1 + 1e-9 and ev[0] >= res.lower - 1e-9
+    if res.status == "optimal":
+        assert res.lower == pytest.approx(ref, rel=2e-3)
+        assert res.lower <= ref + 1e-7  # never above the optimum: the dual point is exact
+    else:
+        assert ref < 1e-5  # no positive definite stress
+        assert res.upper <= 1e-7
+
+
+def test_interior_point_needs_few_iterations() -> None:
+    """The primal-dual method's reason to exist: tens of iterations, not hundreds."""
+    from swarmctl.bench.design import generated_framework
+
+    fw = Framework(*generated_framework(60, 2))
+    res = solve_conditioning(fw)
+    assert res.status == "optimal" and res.iterations <= 30
 
 
 def test_gain_route_spectrum_is_positive_off_the_kernel() -> None:
