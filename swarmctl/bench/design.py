@@ -71,15 +71,16 @@ def _design(cfg, repeat: int):
     from swarmctl.formation import FormationError
     from swarmctl.formation.design import design_formation
 
-    times, d, err = [], None, None
+    times, cpus, d, err = [], [], None, None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             d = design_formation(cfg)
         except FormationError as exc:
             err = str(exc)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)), d, err
+        cpus.append(time.process_time() - c0)
+    return float(np.median(times)), float(np.median(cpus)), d, err
 
 
 def plain_sdp(fw):
@@ -116,36 +117,37 @@ def run(args: argparse.Namespace) -> int:
 
     single_threaded_blas()
     print(f"swarmctl bench design  (cpus: {os.cpu_count()}, load average: "
-          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}; shared machine, times are "
-          f"indicative)")
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}; wall and CPU seconds of this "
+          f"process, one BLAS thread: CPU time is the number to compare on a busy machine)")
     print("ratio = lambda_min / lambda_max of the non-zero spectrum of K L (scale-free; higher "
           "is better); margin = lambda_min for a unit-norm stress (RMS k = 1 on the gain route)")
     if not args.no_generated:
         print("\n1. generated generic frameworks: full design (stress + mu + h* for 2 modes)")
-        print(f"{'case':<12}{'n':>5}{'m':>3}{'|E|':>6}  {'route':<6}{'time s':>9}"
+        print(f"{'case':<12}{'n':>5}{'m':>3}{'|E|':>6}  {'route':<6}{'wall s':>9}{'cpu s':>8}"
               f"{'margin':>11}{'ratio':>10}{'mu resid':>10}")
         for m in [int(x) for x in args.dims.split(",") if x]:
             for n in [int(x) for x in args.sizes.split(",") if x]:
                 P, edges = generated_framework(n, m)
                 cfg = _config(P, edges, f"gen{m}d_n{n}")
-                dt, d, err = _design(cfg, args.repeat)
+                dt, cpu, d, err = _design(cfg, args.repeat)
                 if d is None:
-                    print(f"{cfg.name:<12}{n:>5}{m:>3}{len(edges):>6}  rejected {dt:8.3f}  {err}")
+                    print(f"{cfg.name:<12}{n:>5}{m:>3}{len(edges):>6}  rejected {dt:8.3f}"
+                          f"{cpu:8.3f}  {err}")
                     continue
-                print(f"{cfg.name:<12}{n:>5}{m:>3}{len(edges):>6}  {d.route:<6}{dt:9.3f}"
+                print(f"{cfg.name:<12}{n:>5}{m:>3}{len(edges):>6}  {d.route:<6}{dt:9.3f}{cpu:8.3f}"
                       f"{d.stress.margin:11.3e}{d.stress.ratio:10.3e}"
                       f"{d.mu.residual.max():10.1e}", flush=True)
     print("\n2. shared frameworks (configs/bench): ours vs a plain cvxpy + Clarabel SDP")
-    print(f"{'case':<12}{'n':>5}{'|E|':>6}  {'ours: route':<12}{'time s':>9}{'ratio':>10}"
-          f"{'margin':>11}  | {'SDP time s':>10}{'ratio':>10}{'lmin':>11}  ratio gain")
+    print(f"{'case':<12}{'n':>5}{'|E|':>6}  {'ours: route':<12}{'wall s':>9}{'cpu s':>8}"
+          f"{'ratio':>10}{'margin':>11}  | {'SDP time s':>10}{'ratio':>10}{'lmin':>11}  ratio gain")
     from swarmctl.config.formation import load_formation
 
     for name in [c for c in args.cases.split(",") if c]:
         cfg = load_formation(BENCH_DIR / f"{name}.yaml")
-        dt, d, err = _design(cfg, args.repeat)
+        dt, cpu, d, err = _design(cfg, args.repeat)
         head = f"{name:<12}{cfg.n:>5}{len(cfg.edges):>6}  "
-        ours = (f"{d.route:<12}{dt:9.3f}{d.stress.ratio:10.3e}{d.stress.margin:11.3e}"
-                if d is not None else f"{'rejected':<12}{dt:9.3f}{'-':>10}{'-':>11}")
+        ours = (f"{d.route:<12}{dt:9.3f}{cpu:8.3f}{d.stress.ratio:10.3e}{d.stress.margin:11.3e}"
+                if d is not None else f"{'rejected':<12}{dt:9.3f}{cpu:8.3f}{'-':>10}{'-':>11}")
         if cfg.n > args.sdp_max_n:
             print(head + ours + "  | (SDP skipped: --sdp-max-n)", flush=True)
             continue

@@ -16,7 +16,7 @@ quantity is in edge form (B the incidence matrix, Yhat = U2 Y U2^T):
 
 with G_X = B^T U2 X U2^T B, G_S = B^T U2 S^-1 U2^T B (|E| x |E|). The Schur complement
 N^T H N then costs b^2 d + b d^2 with the [T; I] form, against |E|^2 d for a dense orthonormal
-basis, and Mehrotra's predictor-corrector (HKM direction) needs ~20-30 of them where a barrier
+basis, and Mehrotra's predictor-corrector (HKM direction) needs 10-30 of them where a barrier
 method takes ~150 Newton steps: that is why it is fast where a generic modelling layer + solver
 is not.
 """
