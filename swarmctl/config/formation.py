@@ -100,6 +100,11 @@ def parse_formation(data: Any, source: str, default_name: str | None = None) -> 
         raise ConfigError(source, "", "the file is empty",
                           "write dimension, reference, edges and modes (see docs/formation.md)")
     data = as_mapping(data, source, "(top level)")
+    if "formation" in data and "reference" not in data:  # a swarm config (docs/runtime.md)
+        raise ConfigError(source, "formation",
+                          "this is a swarm config, not a formation file",
+                          f"run it on its formation file, "
+                          f"{Path(source).parent / str(data['formation'])}")
     check_keys(data, ["name", "description", "dimension", "reference", "edges", "modes", "route",
                       "gain"], source, "")
     name = as_str(data.get("name", default_name or Path(source).stem), source, "name")

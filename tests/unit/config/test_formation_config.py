@@ -115,6 +115,13 @@ def test_cli_prints_config_errors_without_traceback(tmp_path, capsys) -> None:
     assert "Traceback" not in err
 
 
+def test_design_on_a_swarm_config_names_its_formation_file(capsys) -> None:
+    assert main(["design", str(ROOT / "configs" / "demo8.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "this is a swarm config, not a formation file" in err
+    assert str(ROOT / "configs" / "paper8.yaml") in err and "Traceback" not in err
+
+
 def test_cli_prints_formation_errors_without_traceback(tmp_path, capsys) -> None:
     path = _write(tmp_path, GOOD.replace("[[0, 0], [1, 0], [0, 1], [1, 1.2], [0.4, 2]]",
                                          "[[0, 0], [1, 0], [2, 0], [3, 0], [4, 0]]"))
