@@ -130,11 +130,13 @@ def normalise_gains(k: np.ndarray) -> np.ndarray:
 
 def gain_route(fw: Framework, seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
     """(unit w, k with RMS 1, margin) maximising min Re eig(K L) over the non-zero spectrum."""
-    N, U, Ab = fw.stress_basis, fw.u_perp, fw.reduced_basis
+    N, U = fw.stress_basis, fw.u_perp
     n, d = fw.n, N.shape[1]
-    UU = np.einsum("ia,ib->iab", U, U)  # U2^T K U2 = sum_i k_i UU_i
 
     if d <= 4 and n <= 12:
+        Ab = fw.reduced_basis
+        UU = np.einsum("ia,ib->iab", U, U)  # U2^T K U2 = sum_i k_i UU_i
+
         # global search: vectorised differential evolution over (k, c), both normalised inside
         def f_vec(X):  # X: (n + d, S)
             X = X.T
@@ -160,7 +162,7 @@ def gain_route(fw: Framework, seed: int = 0) -> tuple[np.ndarray, np.ndarray, fl
                             maxiter=300 if n <= 40 else 120)
     k = normalise_gains(k)
     w = N @ c
-    margin = _gain_objective(np.tensordot(c, Ab, axes=1), np.einsum("i,iab->ab", k, UU))
+    margin = _gain_objective(fw.reduced(w), U.T @ (k[:, None] * U))
     return w, k, margin
 
 
@@ -168,12 +170,14 @@ def _gain_ascent(fw: Framework, seed: int, starts: int = 4, maxiter: int = 300
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Multi-start ascent of a soft-min of Re lambda(A(c) U2^T K U2) with eigen-sensitivities
     (k and c normalised inside, so the search is unconstrained)."""
-    N, U, Ab = fw.stress_basis, fw.u_perp, fw.reduced_basis
+    N, U = fw.stress_basis, fw.u_perp
     n, d = fw.n, N.shape[1]
     rng = np.random.default_rng(seed)
-    # start from the stress direction with the best lambda_min (where K = I is closest to work)
-    Ab_flat = Ab.reshape(d, -1)
-    c1 = Ab_flat @ np.eye(Ab.shape[1]).reshape(-1)  # gradient of tr(A(c)): a "positive" stress
+    # edge form of A_l = BU^T diag(N_l) BU (BU = B^T U2): no (d, r, r) stack is ever formed
+    BU = fw.incidence.T @ U
+    # start from the stress direction with the best lambda_min (where K = I is closest to work):
+    # the gradient of tr A(c), N^T diag(BU BU^T)
+    c1 = N.T @ (BU * BU).sum(axis=1)
     if np.linalg.norm(c1) < 1e-9:
         c1 = rng.standard_normal(d)
 
@@ -181,7 +185,7 @@ def _gain_ascent(fw: Framework, seed: int, starts: int = 4, maxiter: int = 300
         kr, c = x[:n], x[n:]
         nk, nc = np.linalg.norm(kr), np.linalg.norm(c)
         k, ch = kr * np.sqrt(n) / nk, c / nc
-        A = np.tensordot(ch, Ab, axes=1)
+        A = fw.reduced(N @ ch)
         KU = U.T @ (k[:, None] * U)
         lam, V = np.linalg.eig(A @ KU)
         Winv = np.linalg.inv(V)  # rows: left eigenvectors with y^H x = 1
@@ -193,9 +197,10 @@ def _gain_ascent(fw: Framework, seed: int, starts: int = 4, maxiter: int = 300
         dk = ((Winv @ A @ U.T) * (U @ V).T).real  # d lambda_j / d k_i
         gk = wts @ dk
         gk = (gk - k * (k @ gk) / n) * np.sqrt(n) / nk
-        # d lambda_j / d ch_l = Winv[j] A_l (KU V)[:, j], batched as matrix products
-        dc = ((Winv @ Ab) * (KU @ V).T[None]).sum(axis=2).T.real
-        gch = wts @ dc
+        # sum_j wts_j d lambda_j / d ch_l = sum_j wts_j Winv[j] A_l (KU V)[:, j]
+        #   = N_l^T sum_j wts_j (BU Winv[j]^T) o (BU (KU V)[:, j])
+        edge = ((BU @ Winv.T) * (BU @ (KU @ V))).real @ wts
+        gch = N.T @ edge
         gc = (gch - ch * (ch @ gch)) / nc
         return -f, -np.concatenate([gk, gc])
 
@@ -209,7 +214,7 @@ def _gain_ascent(fw: Framework, seed: int, starts: int = 4, maxiter: int = 300
                                         options={"maxiter": maxiter})
             x = r.x
         k, c = normalise_gains(x[:n]), x[n:] / np.linalg.norm(x[n:])
-        val = _gain_objective(np.tensordot(c, Ab, axes=1), U.T @ (k[:, None] * U))
+        val = _gain_objective(fw.reduced(N @ c), U.T @ (k[:, None] * U))
         if val > best[0]:
             best = (val, (k, c))
     assert best[1] is not None
