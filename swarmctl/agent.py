@@ -52,6 +52,7 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
 from swarmctl.link.frames import Origin
+from swarmctl.supervise import renice
 
 SCHEMA = "swarmctl.agent/1"
 
@@ -305,6 +306,21 @@ def process_age() -> float | None:
         return None
 
 
+def lower_priority(nice: int) -> str:
+    """Run this process at niceness `nice` (at least; never raised back); returns what took
+    effect, for the log.
+
+    Linux niceness is per thread (so every existing thread gets it; Zenoh's threads created
+    later inherit it), and with autogroup scheduling it only ranks threads *inside* one
+    session's group: an agent started in its own session (as the launcher does) must also
+    lower its group's nice (/proc/self/autogroup), or 100 agents at nice 10 still get 100 full
+    shares against the emulator's one. Only a session leader touches its group (an agent run
+    from a shell must not renice the shell's session). The launcher already does both right
+    after the fork (swarmctl.supervise.renice); this covers agents started by other means.
+    """
+    return renice(os.getpid(), nice, group=os.getsid(0) == os.getpid())
+
+
 class _Stop(Exception):
     """Raised inside bounded waits when SIGTERM/SIGINT asked the agent to stop."""
 
@@ -417,7 +433,9 @@ class AgentRuntime:
         keys = self.keys
         self.state_pub = self.session.declare_publisher(keys.state(self.s.id), express=True)
         self.status_pub = self.session.declare_publisher(keys.status(self.s.id))
-        self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(self.session, keys)
+        # polled ring subscribers: no Python thread wakes per neighbour sample (docs/bus.md)
+        self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(
+            self.session, keys, polled=True)
         self._closers.insert(0, self.neighbours.close)
 
         def on_mode(sample) -> None:
@@ -730,8 +748,8 @@ class AgentRuntime:
     # ---------------------------------------------------------------- lifecycle
     def run(self) -> int:
         sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
-        if self.s.nice:
-            os.nice(self.s.nice)  # leave the shared emulator / GCS their CPU on a crowded host
+        if self.s.nice:  # leave the shared emulator / GCS their CPU on a crowded host
+            self.log(f"priority lowered: {lower_priority(self.s.nice)}")
         self._install_signals()
         self.startup["process_age_at_run"] = process_age()
         t0 = time.perf_counter()

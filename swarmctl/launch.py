@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import signal
 import socket
@@ -28,7 +29,7 @@ from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mi
 from swarmctl.errors import SwarmctlError
 from swarmctl.modes import ModeBook, ModeError
 from swarmctl.runrecord import RunLayout, new_run_dir
-from swarmctl.supervise import Exit, Supervisor
+from swarmctl.supervise import Exit, Supervisor, Waves
 
 PY = sys.executable
 
@@ -60,11 +61,42 @@ def scatter_homes(n: int, radius: float, min_separation: float, seed: int,
     return np.array(pts)
 
 
-def free_udp_ports(count: int) -> list[int]:
-    """`count` distinct UDP ports free on 127.0.0.1 right now (held open until all are chosen)."""
+def _ephemeral_range() -> tuple[int, int]:
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999  # the Linux default
+
+
+def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
+    """`count` distinct UDP ports free on 127.0.0.1 right now (held open until all are chosen).
+
+    Chosen below the kernel's ephemeral range: the emulator and the Zenoh sessions bind
+    ephemeral ports while the agents start, and one of them taking a port chosen here (released
+    until its agent binds it) made that agent fail with "port already in use" (seen at N = 50).
+    """
+    import random
+
+    low, _ = _ephemeral_range()
+    base = 20000 if low > 20000 + 4 * count else 1024
+    rng = random.Random(seed)
     socks, ports = [], []
     try:
-        for _ in range(count):
+        candidates = list(range(base, max(base + count, low)))
+        rng.shuffle(candidates)
+        for port in candidates:
+            if len(ports) == count:
+                break
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
+            ports.append(port)
+        while len(ports) < count:  # the low range is crowded: fall back to ephemeral ports
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", 0))
             socks.append(s)
@@ -189,7 +221,16 @@ def agent_settings(plan: RunPlan, i: int):
         status_period=1.0 / c.status_hz,
         # Processes start one after another on a shared host: big swarms need longer waits.
         neighbour_wait=30.0 + 1.0 * plan.n, takeoff_timeout=60.0 + 1.0 * plan.n,
+        nice=agent_nice(plan.n),
     )
+
+
+def agent_nice(n: int) -> int:
+    """CPU priority of the agents: with many more agents than cores, the one emulator process
+    (every vehicle's telemetry and ACKs) and the GCS must win the CPU, or take-off stalls on
+    ACK time-outs. Niceness 10 is a CFS weight of 110 against 1024 (any user may lower their own
+    priority); small swarms keep 0."""
+    return 10 if n > 8 else 0
 
 
 def sim_config(plan: RunPlan) -> dict[str, Any]:
@@ -247,6 +288,8 @@ class Launch:
     quiet: bool = False
     ready_timeout: float = 90.0
     land_timeout: float = 45.0
+    wave_size: int = 0  # agents started together; 0 = two per CPU (see _start_agents)
+    wave_patience: float = 10.0  # s a wave may take to show its liveliness tokens
     sup: Supervisor = field(init=False)
     exits: list[Exit] = field(default_factory=list)
     crashes: list[str] = field(default_factory=list)
@@ -335,9 +378,7 @@ class Launch:
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
             client = GcsClient.open(self.plan.config.name, self.plan.endpoints)
-            self.say(f"starting {self.plan.n} agents")
-            for i in range(1, self.plan.n + 1):
-                self.sup.start(f"agent-{i}", self.agent_args(i))
+            self._start_agents(client)
             t_started = time.time()
             write_run_json(self.plan, {"state": "running", "started": t0,
                                        "pids": self.sup.pids()})
@@ -363,6 +404,44 @@ class Launch:
             })
         self.say(f"run {outcome}: {self.stop_reason}")
         return 0 if outcome == "completed" and not self.crashes else 1
+
+    def _start_agents(self, client) -> None:
+        """Start the agents in waves: the next wave once the previous one's liveliness tokens
+        are up (its interpreters have imported and opened their sessions), so the imports
+        (~0.25 s of CPU each) never starve the emulator and the GCS; progress is shown."""
+        from swarmctl.bus.presence import AgentPresence
+
+        n = self.plan.n
+        size = self.wave_size or 2 * (os.cpu_count() or 1)
+        waves = Waves(range(1, n + 1), size, self.wave_patience)
+        self.say(f"starting {n} agents, {size} at a time")
+        presence = AgentPresence(client.session, client.keys)
+        last_print = time.monotonic()
+        try:
+            while True:
+                alive = presence.alive
+                now = time.monotonic()
+                for i in waves.due(now, alive):
+                    self.sup.start(f"agent-{i}", self.agent_args(i), nice=agent_nice(n))
+                if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
+                    break
+                for e in self._check_exits():
+                    if e.name in ("sim", "gcs"):
+                        raise LaunchError(f"{e.describe()} while the agents were starting; see "
+                                          f"{self.sup.children[e.name].log_path}")
+                if self._signalled:
+                    raise KeyboardInterrupt
+                if now - last_print >= 1.0:
+                    last_print = now
+                    self.say(f"  agents alive {len(alive)}/{n} (started {waves.handed_out})")
+                presence.changed.wait(0.05)
+                presence.changed.clear()
+        finally:
+            presence.close()
+        if waves.waited_out:
+            self.say(f"launcher: agent(s) {sorted(waves.waited_out)} took over "
+                     f"{self.wave_patience:g} s to come up; started the next wave anyway")
+        self.say(f"  agents alive {len(presence.alive)}/{n}")
 
     def _supervise(self, client, t_started: float) -> str:
         last_print = 0.0

@@ -12,7 +12,7 @@ import os
 import signal
 import subprocess
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -53,7 +53,9 @@ class Supervisor:
     stopping: bool = False
 
     def start(self, name: str, args: Sequence[str], env: Mapping[str, str] | None = None,
-              cwd: Path | None = None) -> Child:
+              cwd: Path | None = None, nice: int = 0) -> Child:
+        """Start one child in its own session (process group); `nice` > 0 lowers its CPU
+        priority (threads and autogroup, see renice) right after the fork, before its imports."""
         if name in self.children:
             raise ValueError(f"a child called {name!r} already exists")
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -66,6 +68,8 @@ class Supervisor:
             list(args), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env=full_env, cwd=cwd,
         )
+        if nice > 0:
+            renice(popen.pid, nice, group=True)
         child = Child(name, list(args), log_path, popen, log, time.monotonic())
         self.children[name] = child
         return child
@@ -128,8 +132,87 @@ class Supervisor:
         return self.poll()
 
 
+def renice(pid: int, nice: int, group: bool = False) -> str:
+    """Put every thread of process `pid` at niceness >= `nice` and, with `group`, its
+    autogroup too; returns what took effect. Best effort: lowering one's own priority needs no
+    privilege, but /proc or autogroup scheduling may be missing.
+
+    With autogroup scheduling (the Linux default on desktops and many servers) niceness ranks
+    threads only inside one session's group, and every child the Supervisor starts is its own
+    session: without the group's nice, N agents at nice 10 still get N full CPU shares against
+    the emulator's one (seen: the emulator starved for 20 s, MAVLink ACKs timed out).
+    """
+    done = []
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    try:
+        for tid in tids:
+            now = os.getpriority(os.PRIO_PROCESS, tid)
+            if now < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        done.append(f"nice {nice} ({len(tids)} thread(s))")
+    except OSError as exc:  # ProcessLookupError: a thread ended meanwhile; EPERM: not ours
+        done.append(f"nice not set ({exc.strerror})")
+    if group:
+        path = Path(f"/proc/{pid}/autogroup")
+        try:
+            current = int(path.read_text().split("nice")[1])
+            if current < nice:
+                path.write_text(str(nice))
+            done.append(f"autogroup nice {max(current, nice)}")
+        except (OSError, IndexError, ValueError):
+            pass  # no autogroup scheduling: thread niceness is all there is
+    return ", ".join(done)
+
+
 def _killpg(pid: int, sig: int) -> None:
     try:
         os.killpg(pid, sig)
     except (ProcessLookupError, PermissionError):
         pass
+
+
+@dataclass
+class Waves:
+    """Start items a few at a time: the next wave once every member of the current one is
+    ready (or after `patience` s), so N interpreters importing at once (~0.25 s of CPU each)
+    never starve the emulator and the ground station they all depend on.
+
+    Pure bookkeeping (the caller starts the processes and says who is ready): `due(now, ready)`
+    returns the items to start now; `done` once every item has been handed out.
+    """
+
+    items: Sequence[int]
+    size: int = 4
+    patience: float = 10.0
+    current: list[int] = field(default_factory=list)
+    started_at: float = float("-inf")
+    waited_out: list[int] = field(default_factory=list)  # items a wave stopped waiting for
+    _next: int = 0
+
+    def __post_init__(self) -> None:
+        if self.size < 1:
+            raise ValueError(f"wave size must be >= 1, got {self.size}")
+        self.items = list(self.items)
+
+    @property
+    def done(self) -> bool:
+        return self._next >= len(self.items)
+
+    @property
+    def handed_out(self) -> int:
+        return self._next
+
+    def due(self, now: float, ready: Collection[int]) -> list[int]:
+        if self.done:
+            return []
+        missing = [i for i in self.current if i not in ready]
+        if missing and now - self.started_at < self.patience:
+            return []
+        self.waited_out += missing
+        wave = self.items[self._next:self._next + self.size]
+        self._next += len(wave)
+        self.current, self.started_at = wave, now
+        return wave

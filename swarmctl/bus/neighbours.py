@@ -1,8 +1,17 @@
 """Latest-value store of the neighbours' states: one subscriber per neighbour key, nothing else.
 
-Zenoh delivers samples on its own threads; each callback decodes, checks the sender, keeps only the
-newest state and wakes the control loop. Malformed, foreign or mis-addressed payloads are counted in
-``drops`` and ignored (callback exceptions would be printed and swallowed by Zenoh otherwise).
+Two ways to receive (``subscribe(..., polled=...)``):
+
+* polled (the agent's default): each subscriber is a Zenoh ``RingChannel`` that Zenoh's own
+  receive thread fills without touching Python; the control loop drains them (``poll``) while it
+  waits for the tick's states (``wait_fresh`` sleeps in short, growing steps). No Python thread
+  wakes per sample: a callback subscriber costs a thread switch and a GIL hand-over per sample
+  (~50 us of CPU each, measured), which dominated the agents' CPU at 50-100 agents.
+* callbacks: Zenoh calls ``offer`` on a Python thread per subscriber and the callback that
+  completes the set wakes the loop once per tick (lowest latency, highest CPU).
+
+Either way each payload is decoded, its sender checked, and only the newest state kept.
+Malformed, foreign or mis-addressed payloads are counted in ``drops`` and ignored.
 """
 
 from __future__ import annotations
@@ -35,6 +44,9 @@ class NeighbourStates:
         self.complete = threading.Event()
         self.need_t = float("-inf")
         self._subscribers: list = []
+        self._rings: list[tuple[int, object]] = []  # (j, subscriber) when polled
+        self.polls = 0  # wake-ups spent polling (cost accounting)
+        self.expect = 0.001  # s: running average of how long a tick's set takes to complete
 
     def offer(self, j: int, payload: object) -> None:
         """Decode one payload that arrived on neighbour j's key; keep it if it is newer."""
@@ -64,19 +76,66 @@ class NeighbourStates:
                 return False
         return True
 
-    def wait_fresh(self, t_min: float, timeout: float) -> bool:
-        """Wait (bounded) until every neighbour has a state sampled at or after t_min."""
+    def poll(self) -> int:
+        """Drain the ring subscribers (polled mode) into the slots; returns the samples taken."""
+        taken = 0
+        for j, sub in self._rings:
+            while True:
+                try:
+                    sample = sub.try_recv()
+                except Exception:  # the subscriber is closed (shutting down)
+                    sample = None
+                if sample is None:
+                    break
+                self.offer(j, sample.payload)
+                taken += 1
+        return taken
+
+    def wait_fresh(self, t_min: float, timeout: float, min_step: float = 0.0005,
+                   max_step: float = 0.004) -> bool:
+        """Wait (bounded) until every neighbour has a state sampled at or after t_min.
+
+        Polled mode: the first sleep is most of the usual time the set took to complete
+        (a running average), later ones grow from min_step to max_step, so a tick costs one
+        or two wake-ups when the neighbours are on time and few more when they are late.
+        """
         self.need_t = t_min
         self.complete.clear()
+        if self._rings:
+            self.poll()
         if self.all_fresh(t_min):
             return True
-        return self.complete.wait(timeout) if timeout > 0 else False
+        if timeout <= 0:
+            return False
+        if not self._rings:
+            return self.complete.wait(timeout)
+        start = time.monotonic()
+        deadline = start + timeout
+        step, later = max(min_step, 0.8 * self.expect), min_step
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            time.sleep(min(step, left))
+            self.polls += 1
+            self.poll()
+            if self.all_fresh(t_min):
+                self.expect += 0.2 * (time.monotonic() - start - self.expect)
+                return True
+            step, later = later, min(max_step, later * 1.5)
 
-    def subscribe(self, session, keys: SwarmKeys) -> NeighbourStates:
+    def subscribe(self, session, keys: SwarmKeys, polled: bool = False) -> NeighbourStates:
         for j, nid in enumerate(self.ids):
-            self._subscribers.append(
-                session.declare_subscriber(keys.state(nid), lambda s, j=j: self.offer(j, s.payload))
-            )
+            if polled:
+                import zenoh
+
+                # a few samples deep: a malformed payload cannot hide the good state behind it
+                sub = session.declare_subscriber(keys.state(nid), zenoh.handlers.RingChannel(4))
+                self._rings.append((j, sub))
+            else:
+                sub = session.declare_subscriber(keys.state(nid),
+                                                 lambda s, j=j: self.offer(j, s.payload))
+            self._subscribers.append(sub)
         return self
 
     def close(self) -> None:
@@ -86,8 +145,10 @@ class NeighbourStates:
             except Exception:  # session already closed
                 pass
         self._subscribers.clear()
+        self._rings.clear()
 
 
-def subscribe_neighbours(session, keys: SwarmKeys, ids: Sequence[int]) -> NeighbourStates:
+def subscribe_neighbours(session, keys: SwarmKeys, ids: Sequence[int],
+                         polled: bool = False) -> NeighbourStates:
     """Subscribe to exactly the state keys of ``ids`` (never the whole swarm)."""
-    return NeighbourStates(ids).subscribe(session, keys)
+    return NeighbourStates(ids).subscribe(session, keys, polled)

@@ -86,3 +86,13 @@ def test_prepare_refuses_a_mission_with_an_unknown_mode(tmp_path):
         prepare(_config(tmp_path, bad), design=_design_with_rows(), run_dir=tmp_path / "run")
     assert "m.yaml: phases[1]" in str(info.value) and "unknown mode 'warp'" in str(info.value)
     assert not (tmp_path / "run").exists()  # refused before anything was written or started
+
+
+def test_vehicle_ports_avoid_the_ephemeral_range():
+    from swarmctl.launch import _ephemeral_range, free_udp_ports
+
+    ports = free_udp_ports(50)
+    low, high = _ephemeral_range()
+    assert len(set(ports)) == 50
+    if low > 20200:  # room below it: nothing another process may take meanwhile
+        assert all(p < low for p in ports)

@@ -82,3 +82,55 @@ def test_child_env_and_duplicate_names(tmp_path):
     else:
         raise AssertionError("duplicate child name accepted")
     sup.stop_all()
+
+
+def test_waves_start_bounded_groups_and_wait_for_the_previous_one():
+    from swarmctl.supervise import Waves
+
+    w = Waves(range(1, 11), size=4, patience=5.0)
+    assert w.due(0.0, set()) == [1, 2, 3, 4]
+    assert w.due(1.0, {1, 2, 3}) == []  # 4 not up yet: the next wave waits
+    assert w.due(2.0, {1, 2, 3, 4}) == [5, 6, 7, 8]
+    assert w.due(2.1, {1, 2, 3, 4}) == []
+    # a wave that does not come up within `patience` is waited out (and reported)
+    assert w.due(7.2, {1, 2, 3, 4, 5, 6, 7}) == [9, 10]
+    assert w.waited_out == [8] and w.done and w.handed_out == 10
+    assert w.due(99.0, set(range(1, 11))) == []
+    started: list[int] = []
+    w2 = Waves([3, 1, 2], size=1)
+    for t in range(5):  # every item is handed out exactly once, in order
+        started += w2.due(float(t), set(started))
+    assert started == [3, 1, 2]
+
+
+def test_renice_lowers_every_thread_and_the_autogroup_of_a_child(tmp_path):
+    import subprocess
+
+    from swarmctl.supervise import renice
+
+    code = "import threading, time; threading.Thread(target=time.sleep, args=(20,)).start(); " \
+           "time.sleep(20)"
+    p = subprocess.Popen([PY, "-c", code], start_new_session=True)
+    try:
+        time.sleep(0.5)
+        renice(p.pid, 7, group=True)
+        tids = [int(t) for t in os.listdir(f"/proc/{p.pid}/task")]
+        assert len(tids) == 2
+        assert all(os.getpriority(os.PRIO_PROCESS, t) == 7 for t in tids)
+        group = f"/proc/{p.pid}/autogroup"
+        if os.path.exists(group):  # kernels with autogroup scheduling
+            assert open(group).read().split()[-1] == "7"
+        renice(p.pid, 3, group=True)  # never raises a priority back
+        assert os.getpriority(os.PRIO_PROCESS, p.pid) == 7
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_supervisor_start_with_nice(tmp_path):
+    sup = Supervisor(tmp_path)
+    c = sup.start("low", [PY, "-c", "import time; time.sleep(20)"], nice=5)
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, c.popen.pid) == 5
+    finally:
+        sup.stop_all(timeout=2)

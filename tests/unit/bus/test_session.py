@@ -99,3 +99,28 @@ def test_router_and_clients_deliver_and_gcs_presence() -> None:
         finally:
             ns.close()
             token.undeclare()
+
+
+def test_polled_neighbours_fill_only_when_drained_and_wait_fresh_polls() -> None:
+    hub_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    keys = SwarmKeys("unit")
+    with open_session(BusConfig(mode="peer", listen=(hub_ep,))) as a, \
+            open_session(BusConfig(mode="peer", connect=(hub_ep,))) as b:
+        ns = subscribe_neighbours(b, keys, [4, 9], polled=True)
+        try:
+            t = time.time()
+            deadline = time.monotonic() + 10
+            while not ns.all_fresh(t) and time.monotonic() < deadline:
+                a.put(keys.state(4), encode(AgentState(4, 1, t, (1, 0, 0), (0, 0, 0))))
+                a.put(keys.state(9), b"\x00junk")
+                a.put(keys.state(9), encode(AgentState(9, 1, t, (0, 9, 0), (0, 0, 0))))
+                ns.wait_fresh(t, 0.1)  # polls the rings while it waits
+            assert ns.slots[0][0].position == (1.0, 0.0, 0.0)
+            assert ns.slots[1][0].position == (0.0, 9.0, 0.0)
+            assert ns.drops.total >= 1 and ns.polls >= 1
+            # nothing sampled later yet: a bounded wait returns False after about its timeout
+            start = time.monotonic()
+            assert not ns.wait_fresh(t + 1.0, 0.05)
+            assert 0.04 <= time.monotonic() - start < 1.0
+        finally:
+            ns.close()
