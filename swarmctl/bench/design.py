@@ -161,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
             lo, hi = _spectrum(fw, w)
             gain = (f"{d.stress.ratio / (lo / hi):.2f}x" if d is not None and lo > 0 else "-")
             note = "" if lo > 1e-7 * hi else "  (SDP optimum ~0: extra zero eigenvalues)"
-            print(head + ours + f"  | {st:10.3f}{lo / hi:10.3e}{lo:11.3e}  {gain}{note}",
+            print(head + ours + f"  | {st:10.3f} {lo / hi:10.3e} {lo:10.3e}  {gain}{note}",
                   flush=True)
         if err:
             print(f"    ours: {err}")
