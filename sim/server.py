@@ -37,6 +37,25 @@ HOME_POSITION_ID = 242
 CAPABILITIES = 8192 | 128 | 8 | 2
 
 
+BATCH_RECEIVE_FROM = 16  # vehicles: from this fleet size, sockets are read on the tick only
+ALIGN_LEAD = 0.012  # s: a requested stream goes out this far before each multiple of its interval
+
+
+def aligned_due(interval: float, now_unix: float, now_mono: float) -> float:
+    """The first send time (monotonic clock) of a stream requested at `interval`: the next
+    instant that is ALIGN_LEAD before a multiple of the interval on the UNIX clock.
+
+    Every vehicle asked for the same rate then sends on the same emulator tick (one vectorised
+    batch instead of one per tick for a slice of the fleet: a fifth of the packing work at 100
+    vehicles x 20 Hz), and the frames land just before the agents' control ticks, which are
+    multiples of their period on the same clock (position age ~ the lead, not up to a period).
+    """
+    if not math.isfinite(interval):
+        return math.inf
+    phase = (now_unix + ALIGN_LEAD) % interval
+    return now_mono + (interval - phase) % interval
+
+
 class Emulator:
     def __init__(self, cfg: SimConfig, run_dir: Path, out=None) -> None:
         self.cfg = cfg
@@ -175,7 +194,14 @@ class Emulator:
             if nd is not None and nd < wake:
                 wake = nd
             t0 = clock()
-            ready = self.selector.select(max(0.0, wake - now))
+            if self.n >= BATCH_RECEIVE_FROM and wake > now:
+                # a big fleet reads its sockets once per wake-up, not once per datagram (N
+                # agents' setpoints at 20-50 Hz woke the loop thousands of times a second);
+                # the physics applies setpoints at its steps anyway, as an autopilot loop does
+                time.sleep(wake - now)
+                ready = self.selector.select(0)
+            else:
+                ready = self.selector.select(max(0.0, wake - now))
             t1 = clock()
             prof["idle"] += t1 - t0
             for key, _ in ready:
@@ -338,7 +364,8 @@ class Emulator:
             self.interval[row, link, k] = max(interval_us * 1e-6, 1.0 / self.cfg.tick_rate)
         else:
             return DENIED, "SET_MESSAGE_INTERVAL: interval must be finite"
-        self.next_due[row, link, k] = time.monotonic()
+        self.next_due[row, link, k] = aligned_due(self.interval[row, link, k], time.time(),
+                                                  time.monotonic())
         return ACCEPTED, ""
 
     def request_message(self, row: int, ep: Endpoint, msgid: float):

@@ -93,6 +93,7 @@ class AgentSettings:
     takeoff_timeout: float = 60.0
     land_timeout: float = 60.0
     status_period: float = 0.5
+    pose_period: float = 0.2  # s between states on the low-rate pose key (the GCS listens there)
     initial_command: str = "fly"  # before any mode arrives: fly the zero field (acquire the shape)
     mode_query_timeout: float = 1.0
     nice: int = 0  # raise (0..19) when N agents share one host with the emulator: see docs
@@ -138,6 +139,7 @@ class AgentSettings:
             "takeoff_timeout": self.takeoff_timeout,
             "land_timeout": self.land_timeout,
             "status_period": self.status_period,
+            "pose_period": self.pose_period,
             "initial_command": self.initial_command,
             "mode_query_timeout": self.mode_query_timeout,
             "nice": self.nice,
@@ -153,7 +155,7 @@ _REQUIRED = ("swarm", "row", "h", "dimension", "control_period", "vehicle")
 _OPTIONAL = {
     "schema", "bus", "stale_after", "max_speed", "altitude", "altitude_gain", "geofence", "origin",
     "shared_origin", "run_dir", "neighbour_wait", "takeoff_timeout", "land_timeout",
-    "status_period", "initial_command", "mode_query_timeout", "nice",
+    "status_period", "pose_period", "initial_command", "mode_query_timeout", "nice",
 }
 
 
@@ -267,6 +269,7 @@ def settings_from_dict(raw: Any, where: str = "<settings>") -> AgentSettings:
         takeoff_timeout=_number(raw, "takeoff_timeout", where, 60.0, positive=True),
         land_timeout=_number(raw, "land_timeout", where, 60.0, positive=True),
         status_period=_number(raw, "status_period", where, 0.5, positive=True),
+        pose_period=_number(raw, "pose_period", where, 0.2, positive=True),
         initial_command=initial,
         mode_query_timeout=_number(raw, "mode_query_timeout", where, 1.0, positive=True),
         nice=nice,
@@ -399,6 +402,7 @@ class AgentRuntime:
         self.neighbours = None
         self._closers: list = []
         self._next_status = 0.0
+        self._last_pose = float("-inf")
         self.startup: dict[str, float | None] = {}
 
     # ---------------------------------------------------------------- helpers
@@ -433,6 +437,7 @@ class AgentRuntime:
         keys = self.keys
         self.state_pub = self.session.declare_publisher(keys.state(self.s.id), express=True)
         self.status_pub = self.session.declare_publisher(keys.status(self.s.id))
+        self.pose_pub = self.session.declare_publisher(keys.pose(self.s.id))
         # polled ring subscribers: no Python thread wakes per neighbour sample (docs/bus.md)
         self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(
             self.session, keys, polled=True)
@@ -524,13 +529,22 @@ class AgentRuntime:
         self.log(f"vehicle {self.s.vehicle.url} ({self.s.vehicle.flavour}) up, home "
                  f"{_fmt(self.vehicle.home)}, telemetry rate requests {rates}")
 
-    def _publish_state(self, t: float) -> None:
+    def _publish_state(self, t: float, pose: bool | None = None) -> None:
+        """Own state to the neighbours; every pose_period also on the pose key (the GCS).
+        `pose` None: when pose_period has passed; in flight the loop passes tick-aligned
+        decisions, so every agent's pose is sampled on the same tick (consistent shape error)."""
         p = self.vehicle.position
         if p is None:
             return
         self.seq += 1
-        self.state_pub.put(encode_state(
-            AgentState(self.s.id, self.seq, t, p, self.vehicle.velocity, self.flags)))
+        payload = encode_state(AgentState(self.s.id, self.seq, t, p, self.vehicle.velocity,
+                                          self.flags))
+        self.state_pub.put(payload)
+        if pose is None:
+            pose = t - self._last_pose >= self.s.pose_period
+        if pose:
+            self._last_pose = t
+            self.pose_pub.put(payload)
 
     def _during_wait(self) -> None:
         self._check_stop()
@@ -649,6 +663,7 @@ class AgentRuntime:
         ns = self.neighbours
         slots = ns.slots
         fresh_margin = P / 2
+        pose_every = max(1, round(s.pose_period / P))
         csv_path = self.run_dir / f"agent-{s.id}.csv"
         csv = csv_path.open("w", buffering=1 << 16)
         self._closers.insert(0, csv.close)
@@ -676,9 +691,10 @@ class AgentRuntime:
             if self.land_requested or self.exit_requested:
                 return
             own = v.position
-            self._publish_state(t_k)
+            self._publish_state(t_k, pose=k % pose_every == 0)
             # wait (bounded: half a period) until every neighbour's state for this tick is in
-            ns.wait_fresh(t_k - fresh_margin, t_k + fresh_margin - time.time())
+            ns.wait_fresh(t_k - fresh_margin, t_k + fresh_margin - time.time(),
+                          give_up_before=t_k - s.stale_after)
             if self.schedule.at_tick(t_k):
                 mode = self.schedule.active
                 self.coeffs = self._coefficients(mode)

@@ -138,6 +138,7 @@ class GroundStation:
         self.landed = 0
         self.last_obs: Observation | None = None
         # Bus traffic the GCS saw, by message kind (states are also sampled into states.csv).
+        self._rings: list = []  # (ring subscriber, handler), drained each period
         self.traffic = {"state": 0, "status": 0, "request": 0, "mode_query": 0, "alive": 0}
 
     # ------------------------------------------------------------------ mode changes
@@ -378,8 +379,18 @@ class GroundStation:
         elif phase.action == "land":
             self.land(f"phase {phase.name}")
 
+    def drain(self) -> int:
+        """Hand every pose and status waiting in the rings to their handlers."""
+        taken = 0
+        for sub, handle in self._rings:
+            while (sample := sub.try_recv()) is not None:
+                handle(sample)
+                taken += 1
+        return taken
+
     def tick(self) -> bool:
         """One GCS period; False once the run is over."""
+        self.drain()
         now = time.time()
         obs = self.observe(now)
         self.last_obs = obs
@@ -417,9 +428,20 @@ class GroundStation:
         with open_session(self.bus_config(), check=bool(self.options.connect),
                           what="the ground station") as session:
             self.session = session
+            import zenoh
+
+            # Poses (the agents' states a few times a second, sampled on common ticks: the
+            # full-rate states, N x rate = 2000/s at 100 x 20 Hz, cost ~65 us each in Python)
+            # and statuses go into rings drained once per GCS period: no Python thread wakes
+            # per sample. A ring drops its oldest samples if ever full (never blocks Zenoh).
+            self._rings = [
+                (session.declare_subscriber(self.keys.all_poses, zenoh.handlers.RingChannel(4096)),
+                 self._on_state),
+                (session.declare_subscriber(self.keys.all_status,
+                                            zenoh.handlers.RingChannel(4096)), self._on_status),
+            ]
             subs = [
-                session.declare_subscriber(self.keys.all_states, self._on_state),
-                session.declare_subscriber(self.keys.all_status, self._on_status),
+                *(sub for sub, _ in self._rings),
                 session.liveliness().declare_subscriber(self.keys.alive_agents, self._on_alive,
                                                         history=True),
             ]

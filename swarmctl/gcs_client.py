@@ -41,7 +41,7 @@ class GcsClient:
 
     @classmethod
     def open(cls, swarm: str, connect: tuple[str, ...], timeout: float = 3.0,
-             mode: str = "peer") -> GcsClient:
+             mode: str = "client") -> GcsClient:
         from swarmctl.bus.session import open_session
 
         ctx = open_session(BusConfig(mode=mode, connect=tuple(connect), connect_timeout=5.0),

@@ -107,6 +107,35 @@ def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
     return ports
 
 
+def free_tcp_ports(count: int) -> list[int]:
+    """`count` distinct TCP ports free on 127.0.0.1, below the ephemeral range (see above)."""
+    import random
+
+    low, _ = _ephemeral_range()
+    base = 20000 if low > 20000 + 4 * count else 1024
+    candidates = list(range(base, max(base + count, low)))
+    random.shuffle(candidates)
+    socks, ports = [], []
+    try:
+        for port in candidates:
+            if len(ports) == count:
+                break
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                s.close()
+                continue
+            socks.append(s)
+            ports.append(port)
+    finally:
+        for s in socks:
+            s.close()
+    while len(ports) < count:
+        ports.append(free_tcp_port())
+    return ports
+
+
 def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -146,6 +175,7 @@ class RunPlan:
     homes: np.ndarray  # (n, 2) east, north
     ports: tuple[int, ...]  # vehicle i sends MAVLink to ports[i-1]
     duration: float | None
+    bus_ports: tuple[int, ...] = ()  # peer mode: agent i's Zenoh session listens on bus_ports[i-1]
 
     @property
     def n(self) -> int:
@@ -188,7 +218,9 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
-    plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration)
+    bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
+    plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration,
+                   bus_ports)
     write_run_dir(plan, config_path, mpath if mode is None else None)
     return plan
 
@@ -204,15 +236,17 @@ def agent_settings(plan: RunPlan, i: int):
     m = int(plan.design["dimension"])
     row = AgentRow.from_dict(plan.design["agents"][i - 1], m, where=f"design agent {i}")
     h = c.h if c.h is not None else float(plan.design["gain"]["h"])
-    connect = (plan.hub, *cfg.bus.connect) if cfg.bus.mode == "peer" else cfg.bus.connect or (
-        plan.hub,)
+    if cfg.bus.mode == "peer":
+        bus = neighbour_mesh(plan, i, row.neighbours)
+    else:
+        bus = BusConfig(mode=cfg.bus.mode, connect=tuple(cfg.bus.connect or (plan.hub,)))
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
         vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
                               sysid=i, heartbeat_timeout=10.0 + 0.2 * plan.n,
                               command_timeout=3.0 + 0.05 * plan.n),
-        bus=BusConfig(mode=cfg.bus.mode, connect=tuple(connect)),
+        bus=bus,
         stale_after=c.stale_after, max_speed=v.speed_limit,
         altitude=v.altitude + v.altitude_step * (i - 1),
         geofence=Geofence(radius=v.geofence_radius),
@@ -225,12 +259,30 @@ def agent_settings(plan: RunPlan, i: int):
     )
 
 
+def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
+    """Agent i's peer session in the neighbour mesh: it listens on its own port and connects to
+    the GCS (the hub, a router) and to its neighbours with lower ids, gossip off. So there is
+    exactly one link per edge of the formation graph (states go peer to peer, never through
+    the hub: the router forwarded 10 000 samples/s at 100 agents x 20 Hz, ~25 % of a core) and
+    none between agents that do not talk (the gossip mesh linked all N (N-1) / 2 pairs). Tools
+    and the GCS reach every agent through the router; agents started earlier listen already
+    (agents start in id order), a later one's link is retried by Zenoh in the background."""
+    from swarmctl.bus.session import BusConfig
+
+    ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
+    lower = tuple(ep(j) for j in neighbours if j < i)
+    return BusConfig(mode="peer", listen=(ep(i),),
+                     connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False)
+
+
 def agent_nice(n: int) -> int:
     """CPU priority of the agents: with many more agents than cores, the one emulator process
-    (every vehicle's telemetry and ACKs) and the GCS must win the CPU, or take-off stalls on
-    ACK time-outs. Niceness 10 is a CFS weight of 110 against 1024 (any user may lower their own
-    priority); small swarms keep 0."""
-    return 10 if n > 8 else 0
+    (every vehicle's telemetry and ACKs) and the GCS (the bus hub or router) must win the CPU,
+    or take-off stalls on ACK time-outs. CFS weights: nice 0 = 1024, 10 = 110, 19 = 15, so
+    100 agents at 10 still outweigh the emulator 11:1 (seen: its ticks stalled for seconds while
+    100 agents took off); at 19 they weigh 1.5:1. Any user may lower their own priority; small
+    swarms keep 0."""
+    return 0 if n <= 8 else 10 if n < 50 else 19
 
 
 def sim_config(plan: RunPlan) -> dict[str, Any]:
@@ -319,8 +371,9 @@ class Launch:
                 "--design", str(lay.design), "--run-dir", str(self.plan.run_dir),
                 "--listen", self.plan.hub]
         bus = self.plan.config.bus
-        if bus.mode == "client":  # agents are clients: the GCS is their router (or a client)
-            args += ["--bus-mode", "client" if bus.connect else "router"]
+        # agents are clients (or peers of a neighbour mesh): the GCS is their router, unless
+        # the config names an external router (then the GCS is one of its clients)
+        args += ["--bus-mode", "client" if bus.mode == "client" and bus.connect else "router"]
         if (self.plan.run_dir / "mission.yaml").is_file():
             args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
         else:

@@ -9,14 +9,17 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
   cpu / rss     per agent process (mean over agents, sampled during the hold), % of one core, MB
   sim, gcs      CPU of the emulator and of the ground station, %
   bus msgs/s    states published (N x achieved rate) and delivered to subscribers (sum of
-                neighbour counts x rate; the GCS's own all-states subscription on top)
+                neighbour counts x rate; the GCS listens to the low-rate poses only)
   shape error   truth at the end of the hold (distance to S, relative)
 
-Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/rand_n<N>.yaml when
-shipped, else a seeded generic formation (points jittered on a grid, neighbours = the 10 nearest)
-written as a formation file; all designed by the formation engine (once per N). h is the
-design's, capped at 1.5 / lambda_max(KL) so the fastest off-shape mode stays damped with the
-vehicles' 0.3 s lag. The machine is shared: numbers are indicative, rerun to compare.
+Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/swarm_n<N>.yaml
+(sparse: Delaunay edges, ~5.5 neighbours; shipped for 50 and 100), configs/bench/rand_n<N>.yaml
+when shipped, else a seeded generic formation (points jittered on a grid, neighbours = the 10
+nearest) written as a formation file; all designed by the formation engine (once per N).
+Bus: peers with the GCS as hub below 50 agents, router (the GCS) + clients from 50 (`--bus`):
+the gossip mesh links every pair of peers and never reached steady flight at 100 (measured).
+h is the design's, capped at 1.5 / lambda_max(KL) so the fastest off-shape mode stays damped
+with the vehicles' 0.3 s lag. The machine is shared: numbers are indicative, rerun to compare.
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hold", type=float, default=15.0, help="seconds of steady flight")
     parser.add_argument("--keep", action="store_true", help="keep the run directories")
     parser.add_argument("--out", help="write the results as JSON here")
+    parser.add_argument("--bus", choices=("auto", "peer", "client"), default="auto",
+                        help="bus topology: peer mesh with the GCS as hub, or the GCS as router "
+                             "and agents as clients; auto = client from 50 agents")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -76,10 +82,18 @@ def _scale(formation: Path) -> float:
     return float(4.0 / np.median(d.min(axis=1)))
 
 
-def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float) -> Path:
+def bus_mode(n: int, choice: str = "auto") -> str:
+    """peer (GCS as hub) for small swarms, router + clients from 50 agents (measured: the peer
+    mesh's N^2 links starve 100 agents of CPU before they take off)."""
+    return choice if choice != "auto" else ("client" if n >= 50 else "peer")
+
+
+def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float,
+                bus: str = "auto") -> Path:
     cfg = d / f"bench{n}-{rate:g}.yaml"
     stale = max(0.5, 5.0 / rate)
     cfg.write_text(
+        f"bus: {{mode: {bus_mode(n, bus)}}}\n"
         f"name: bench{n}\nformation: {formation}\nscale: {_scale(formation):.4g}\n"
         f"vehicles: {{altitude: 3.0, speed_limit: 3.0, geofence_radius: 1000, "
         f"scatter: {{radius: 1.5, min_separation: 1.0, seed: {n}}}}}\n"
@@ -132,21 +146,22 @@ def _percentiles(x: np.ndarray) -> tuple[float, float]:
 def bench_formation(n: int, workdir: Path, chosen: dict[int, Path] | None = None) -> Path:
     if chosen and n in chosen:
         return chosen[n]
-    shipped = ROOT / "configs" / "bench" / f"rand_n{n}.yaml"
     if n == 8 and (ROOT / "configs" / "paper8.yaml").is_file():
         return ROOT / "configs" / "paper8.yaml"
-    if shipped.is_file():
-        return shipped
+    for name in (f"swarm_n{n}.yaml", f"rand_n{n}.yaml"):
+        shipped = ROOT / "configs" / "bench" / name
+        if shipped.is_file():
+            return shipped
     return generic_formation(n, seed=n, path=workdir / f"generic{n}.yaml")
 
 
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
-              design: dict) -> dict:
+              design: dict, bus: str = "auto") -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
     h = min(float(design["gain"]["h"]), 1.5 / float(design["stress"]["lambda_max"]))
-    cfg = _swarm_file(workdir, n, formation, rate, h)
+    cfg = _swarm_file(workdir, n, formation, rate, h, bus)
     run_dir = workdir / f"run{n}-{rate:g}"
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design)
     sampler = _Sampler(RunLayout(run_dir).run_json)
@@ -244,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
               f"lambda_max {design['stress']['lambda_max']:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
         for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
-            res = bench_one(n, r, args.hold, base, formation, design)
+            res = bench_one(n, r, args.hold, base, formation, design, args.bus)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "

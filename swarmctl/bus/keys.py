@@ -55,6 +55,10 @@ class SwarmKeys:
     def state(self, agent_id: int) -> str:
         return f"{self.root}/agent/{_check_id(agent_id)}/state"
 
+    def pose(self, agent_id: int) -> str:
+        """The agent's state again, a few times a second (the GCS's view; see docs/bus.md)."""
+        return f"{self.root}/agent/{_check_id(agent_id)}/pose"
+
     def status(self, agent_id: int) -> str:
         return f"{self.root}/agent/{_check_id(agent_id)}/status"
 
@@ -69,6 +73,11 @@ class SwarmKeys:
     def all_states(self) -> str:
         """Every agent's state (the GCS and recorders; agents subscribe to neighbours only)."""
         return f"{self.root}/agent/*/state"
+
+    @property
+    def all_poses(self) -> str:
+        """Every agent's low-rate pose: what the GCS needs for shape error and records."""
+        return f"{self.root}/agent/*/pose"
 
     @property
     def all_status(self) -> str:

@@ -43,6 +43,7 @@ class NeighbourStates:
         # for its tick and sleeps on `complete`, so it wakes once per tick, not once per state
         self.complete = threading.Event()
         self.need_t = float("-inf")
+        self.give_up_before = float("-inf")
         self._subscribers: list = []
         self._rings: list[tuple[int, object]] = []  # (j, subscriber) when polled
         self.polls = 0  # wake-ups spent polling (cost accounting)
@@ -66,13 +67,17 @@ class NeighbourStates:
             return  # out of order: keep the newest
         self.slots[j] = (state, time.perf_counter(), time.time())
         self.received[j] += 1
-        if state.t >= self.need_t and self.all_fresh(self.need_t):
+        if state.t >= self.need_t and self.all_fresh(self.need_t, self.give_up_before):
             self.complete.set()
 
-    def all_fresh(self, t_min: float) -> bool:
-        """Whether every neighbour's newest state was sampled at or after t_min."""
+    def all_fresh(self, t_min: float, give_up_before: float = float("-inf")) -> bool:
+        """Whether every neighbour's newest state was sampled at or after t_min, not counting
+        neighbours silent since before `give_up_before` (stale: waiting for them is futile)."""
         for slot in self.slots:
-            if slot is None or slot[0].t < t_min:
+            if slot is None:
+                if give_up_before == float("-inf"):
+                    return False
+            elif give_up_before <= slot[0].t < t_min:
                 return False
         return True
 
@@ -91,19 +96,21 @@ class NeighbourStates:
                 taken += 1
         return taken
 
-    def wait_fresh(self, t_min: float, timeout: float, min_step: float = 0.0005,
-                   max_step: float = 0.004) -> bool:
-        """Wait (bounded) until every neighbour has a state sampled at or after t_min.
+    def wait_fresh(self, t_min: float, timeout: float, give_up_before: float = float("-inf"),
+                   min_step: float = 0.001, max_step: float = 0.004) -> bool:
+        """Wait (bounded) until every neighbour has a state sampled at or after t_min, except
+        those never heard or silent since before `give_up_before` (a stale neighbour holds the
+        agent anyway; waiting for it cost ~10 polls a tick while a big swarm takes off).
 
-        Polled mode: the first sleep is most of the usual time the set took to complete
-        (a running average), later ones grow from min_step to max_step, so a tick costs one
-        or two wake-ups when the neighbours are on time and few more when they are late.
+        Polled mode: the first sleep is the usual time the set took to complete (a running
+        average), later ones grow from min_step to max_step, so a tick costs one or two
+        wake-ups when the neighbours are on time and few more when they are late.
         """
-        self.need_t = t_min
+        self.need_t, self.give_up_before = t_min, give_up_before
         self.complete.clear()
         if self._rings:
             self.poll()
-        if self.all_fresh(t_min):
+        if self.all_fresh(t_min, give_up_before):
             return True
         if timeout <= 0:
             return False
@@ -111,7 +118,9 @@ class NeighbourStates:
             return self.complete.wait(timeout)
         start = time.monotonic()
         deadline = start + timeout
-        step, later = max(min_step, 0.8 * self.expect), min_step
+        # each wake-up costs ~100 us of CPU in a crowded host's cold caches (measured at 100
+        # agents): sleep about the usual completion time at once rather than poll early
+        step, later = max(min_step, self.expect), min_step
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -119,7 +128,7 @@ class NeighbourStates:
             time.sleep(min(step, left))
             self.polls += 1
             self.poll()
-            if self.all_fresh(t_min):
+            if self.all_fresh(t_min, give_up_before):
                 self.expect += 0.2 * (time.monotonic() - start - self.expect)
                 return True
             step, later = later, min(max_step, later * 1.5)

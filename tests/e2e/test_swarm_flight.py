@@ -103,7 +103,9 @@ def bad_inputs(run_dir: Path) -> dict:
 
     info = json.loads((run_dir / "run.json").read_text())
     keys = SwarmKeys(info["swarm"])
-    with open_session(BusConfig(mode="peer", connect=(info["hub"],))) as s:
+    # a client of the GCS's router, as every tool is (the router serves clients; it does not
+    # broker between peers, so a peer linked only to the hub would reach no agent)
+    with open_session(BusConfig(mode="client", connect=(info["hub"],))) as s:
         time.sleep(0.5)
         for _ in range(20):
             s.put(keys.state(2), b"\x00garbage")

@@ -75,7 +75,13 @@ def test_prepare_writes_only_each_agents_row(tmp_path):
         assert s["vehicle"]["url"] == f"udpin:127.0.0.1:{ports[i - 1]}"
         assert s["altitude"] == pytest.approx(5 + 0.5 * (i - 1))
         assert s["max_speed"] == 2.5 and s["h"] == 1.0
-        assert s["bus"]["connect"] == [plan.hub] and plan.hub.startswith("tcp/127.0.0.1:")
+        # the neighbour mesh: the hub (the GCS's router) first, then exactly the listen
+        # endpoints of the lower-id neighbours; its own listen port; no gossip
+        own = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
+        lower = [own(j) for j in s["row"]["neighbours"] if j < i]
+        assert s["bus"]["connect"] == [plan.hub, *lower] and plan.hub.startswith("tcp/127.0.0.1:")
+        assert s["bus"]["listen"] == [own(i)] and s["bus"]["gossip"] is False
+    assert len(set(plan.bus_ports)) == 8
     run = json.loads(lay.run_json.read_text())
     assert run["state"] == "prepared" and run["n"] == 8
 
