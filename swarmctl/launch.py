@@ -275,6 +275,18 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False)
 
 
+# One Zenoh worker thread per agent (rx, tx, accept, timers handed over to it): an agent moves a
+# few hundred samples a second, and Zenoh's default runtimes (6-7 threads) cost a thread wake-up
+# per hop. Measured at 100 agents x 20 Hz on 2 cores: 14.8-16.8 Hz achieved with the defaults,
+# 19.9 Hz with this. A ZENOH_RUNTIME already in the environment wins.
+AGENT_ZENOH_RUNTIME = ("(rx: (handover: app), tx: (handover: app), acc: (handover: app), "
+                       "net: (handover: app), app: (worker_threads: 1))")
+
+
+def agent_env() -> dict[str, str]:
+    return {} if "ZENOH_RUNTIME" in os.environ else {"ZENOH_RUNTIME": AGENT_ZENOH_RUNTIME}
+
+
 def agent_nice(n: int) -> int:
     """CPU priority of the agents: with many more agents than cores, the one emulator process
     (every vehicle's telemetry and ACKs) and the GCS (the bus hub or router) must win the CPU,
@@ -475,7 +487,8 @@ class Launch:
                 alive = presence.alive
                 now = time.monotonic()
                 for i in waves.due(now, alive):
-                    self.sup.start(f"agent-{i}", self.agent_args(i), nice=agent_nice(n))
+                    self.sup.start(f"agent-{i}", self.agent_args(i), env=agent_env(),
+                                   nice=agent_nice(n))
                 if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
                     break
                 for e in self._check_exits():

@@ -16,8 +16,9 @@ Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/swa
 (sparse: Delaunay edges, ~5.5 neighbours; shipped for 50 and 100), configs/bench/rand_n<N>.yaml
 when shipped, else a seeded generic formation (points jittered on a grid, neighbours = the 10
 nearest) written as a formation file; all designed by the formation engine (once per N).
-Bus: peers with the GCS as hub below 50 agents, router (the GCS) + clients from 50 (`--bus`):
-the gossip mesh links every pair of peers and never reached steady flight at 100 (measured).
+Bus: the launcher's neighbour mesh (`--bus peer`, default: one link per formation edge, the GCS
+a router for itself and tools) or router + clients (`--bus client`: every state goes through
+the GCS, 25-30 % of a core at 100 x 20 Hz, measured).
 h is the design's, capped at 1.5 / lambda_max(KL) so the fastest off-shape mode stays damped
 with the vehicles' 0.3 s lag. The machine is shared: numbers are indicative, rerun to compare.
 """
@@ -45,8 +46,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep", action="store_true", help="keep the run directories")
     parser.add_argument("--out", help="write the results as JSON here")
     parser.add_argument("--bus", choices=("auto", "peer", "client"), default="auto",
-                        help="bus topology: peer mesh with the GCS as hub, or the GCS as router "
-                             "and agents as clients; auto = client from 50 agents")
+                        help="bus topology: neighbour mesh of peers (auto), or the GCS as "
+                             "router and agents as clients")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -83,9 +84,9 @@ def _scale(formation: Path) -> float:
 
 
 def bus_mode(n: int, choice: str = "auto") -> str:
-    """peer (GCS as hub) for small swarms, router + clients from 50 agents (measured: the peer
-    mesh's N^2 links starve 100 agents of CPU before they take off)."""
-    return choice if choice != "auto" else ("client" if n >= 50 else "peer")
+    """The neighbour mesh (peer) at every size: at 100 x 20 Hz it left the GCS at 7 % of a core
+    against 27 % as the router of 100 clients, and reached 16.8 Hz against 14.8 (measured)."""
+    return "peer" if choice == "auto" else choice
 
 
 def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float,

@@ -102,3 +102,13 @@ def test_vehicle_ports_avoid_the_ephemeral_range():
     assert len(set(ports)) == 50
     if low > 20200:  # room below it: nothing another process may take meanwhile
         assert all(p < low for p in ports)
+
+
+def test_agents_get_one_zenoh_worker_thread_and_a_lower_priority(monkeypatch):
+    from swarmctl import launch
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    assert launch.agent_env() == {"ZENOH_RUNTIME": launch.AGENT_ZENOH_RUNTIME}
+    monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
+    assert launch.agent_env() == {}  # the user's choice wins
+    assert [launch.agent_nice(n) for n in (1, 8, 9, 49, 50, 100)] == [0, 0, 10, 10, 19, 19]
