@@ -487,8 +487,11 @@ class Launch:
                 alive = presence.alive
                 now = time.monotonic()
                 for i in waves.due(now, alive):
+                    # imports at most at nice 10 (a nice-19 interpreter took 3.6 s to start
+                    # against 50 flying agents); the agent lowers itself to its settings'
+                    # nice (19 from 50 agents) before it opens its session
                     self.sup.start(f"agent-{i}", self.agent_args(i), env=agent_env(),
-                                   nice=agent_nice(n))
+                                   nice=min(10, agent_nice(n)))
                 if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
                     break
                 for e in self._check_exits():
