@@ -4,6 +4,8 @@ The launcher owns one Supervisor. Every child it starts is a session leader (`st
 so `killpg` stops the child and anything the child spawned; `stop_all` sends SIGTERM to every
 group, waits (bounded), then SIGKILLs what is left and reaps everything, so no orphan survives the
 run. `poll` reports children that exited since the previous call (a crash is reported once).
+`Waves` schedules big groups of children a few at a time; `renice` lowers a child's priority
+(every thread and its autogroup: niceness alone does not rank separate sessions).
 """
 
 from __future__ import annotations

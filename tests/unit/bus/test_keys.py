@@ -22,6 +22,9 @@ def test_documented_scheme() -> None:
     assert k.alive_agents == "swarm/paper8/alive/agent/*"
     assert k.alive_gcs == "swarm/paper8/alive/gcs"
     assert k.all_states == "swarm/paper8/agent/*/state"
+    assert k.pose(3) == "swarm/paper8/agent/3/pose"
+    assert k.all_poses == "swarm/paper8/agent/*/pose"
+    assert k.agent_of(k.pose(3)) == 3
     assert k.everything == "swarm/paper8/**"
 
 
