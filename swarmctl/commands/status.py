@@ -43,7 +43,7 @@ class _Collector:
                 self.status[s.id] = s
 
         keys = client.keys
-        self.subs = [client.session.declare_subscriber(keys.all_states, on_state),
+        self.subs = [client.session.declare_subscriber(keys.all_poses, on_state),
                      client.session.declare_subscriber(keys.all_status, on_status)]
 
     def close(self) -> None:
