@@ -329,7 +329,10 @@ class GroundStation:
                     self.recorder.event("lost", agent=v.id, reason=why)
                     print(f"GCS: agent {v.id} lost ({why})", flush=True)
                 lost.append(v.id)
-            if st is not None and set(st.stale) != set(v.stale_reported):
+            # stale neighbours are a flight event: before take-off they are agents of a later
+            # start-up wave that do not exist yet
+            if (st is not None and st.phase in AIRBORNE_PHASES
+                    and set(st.stale) != set(v.stale_reported)):
                 if st.stale:
                     self.recorder.event("stale", agent=v.id, neighbours=list(st.stale))
                 v.stale_reported = frozenset(st.stale)

@@ -164,3 +164,17 @@ def test_too_fast_mode_is_accepted_with_a_clipping_note(tmp_path):
         assert "4" in r.message.split("agent(s)")[1].split("would")[0]  # the farthest from 2
     finally:
         g.recorder.close()
+
+
+def test_stale_neighbours_before_take_off_are_not_flight_events(gcs):
+    """Agents of a later start-up wave do not exist yet: a waiting agent reports them stale,
+    which is not an event; the same stale set once the agent flies is one."""
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i, phase=Phase.WAITING_NEIGHBOURS, stale=(5, 6) if i == 3 else ())
+    gcs.tick()
+    assert "stale" not in [e["kind"] for e in read_events(gcs.options.run_dir)]
+    _feed(gcs, 3, phase=Phase.FLYING, stale=(5, 6))
+    gcs.tick()
+    [ev] = read_events(gcs.options.run_dir, "stale")
+    assert ev["agent"] == 3 and ev["neighbours"] == [5, 6]
