@@ -69,26 +69,24 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999  # the Linux default
 
 
-def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
-    """`count` distinct UDP ports free on 127.0.0.1 right now (held open until all are chosen).
-
-    Chosen below the kernel's ephemeral range: the emulator and the Zenoh sessions bind
-    ephemeral ports while the agents start, and one of them taking a port chosen here (released
-    until its agent binds it) made that agent fail with "port already in use" (seen at N = 50).
-    """
+def _free_ports(count: int, kind: int, seed: int | None = None) -> list[int]:
+    """`count` distinct ports of socket type `kind` free on 127.0.0.1 right now (held open until
+    all are chosen), below the kernel's ephemeral range: the emulator and the Zenoh sessions
+    bind ephemeral ports while the agents start, and one of them taking a port chosen here
+    (released until its agent binds it) made that agent fail with "port already in use" (seen
+    at N = 50). Falls back to ephemeral ports if the low range is crowded."""
     import random
 
     low, _ = _ephemeral_range()
     base = 20000 if low > 20000 + 4 * count else 1024
-    rng = random.Random(seed)
+    candidates = list(range(base, max(base + count, low)))
+    random.Random(seed).shuffle(candidates)
     socks, ports = [], []
     try:
-        candidates = list(range(base, max(base + count, low)))
-        rng.shuffle(candidates)
         for port in candidates:
             if len(ports) == count:
                 break
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s = socket.socket(socket.AF_INET, kind)
             try:
                 s.bind(("127.0.0.1", port))
             except OSError:
@@ -96,8 +94,8 @@ def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
                 continue
             socks.append(s)
             ports.append(port)
-        while len(ports) < count:  # the low range is crowded: fall back to ephemeral ports
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        while len(ports) < count:
+            s = socket.socket(socket.AF_INET, kind)
             s.bind(("127.0.0.1", 0))
             socks.append(s)
             ports.append(s.getsockname()[1])
@@ -107,33 +105,14 @@ def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
     return ports
 
 
-def free_tcp_ports(count: int) -> list[int]:
-    """`count` distinct TCP ports free on 127.0.0.1, below the ephemeral range (see above)."""
-    import random
+def free_udp_ports(count: int, seed: int | None = None) -> list[int]:
+    """UDP ports for the vehicles (see _free_ports)."""
+    return _free_ports(count, socket.SOCK_DGRAM, seed)
 
-    low, _ = _ephemeral_range()
-    base = 20000 if low > 20000 + 4 * count else 1024
-    candidates = list(range(base, max(base + count, low)))
-    random.shuffle(candidates)
-    socks, ports = [], []
-    try:
-        for port in candidates:
-            if len(ports) == count:
-                break
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                s.close()
-                continue
-            socks.append(s)
-            ports.append(port)
-    finally:
-        for s in socks:
-            s.close()
-    while len(ports) < count:
-        ports.append(free_tcp_port())
-    return ports
+
+def free_tcp_ports(count: int) -> list[int]:
+    """TCP ports for the agents' bus listeners (see _free_ports)."""
+    return _free_ports(count, socket.SOCK_STREAM)
 
 
 def free_tcp_port() -> int:
