@@ -113,3 +113,22 @@ def test_gain_route_spectrum_is_positive_off_the_kernel() -> None:
                        d.stress.margin)
     assert (d.gains < 0).any()  # the K route needs negative gains here
     assert np.abs(d.KL @ d.framework.pbar).max() < 1e-12
+
+
+def test_numerical_trouble_falls_back_to_cvxpy_with_the_same_answer(monkeypatch) -> None:
+    """If our interior-point method gives up, the same SDP goes to cvxpy + Clarabel: same route,
+    same optimum, weights still a certificate."""
+    import swarmctl.formation.stress as stress
+
+    fw = random_framework(7, 9, 2)
+    ours = stress.conditioning_sdp(fw)
+
+    def trouble(*_a, **_k):
+        raise FloatingPointError("forced")
+
+    monkeypatch.setattr(stress, "solve_conditioning", trouble)
+    fallback = stress.conditioning_sdp(fw)
+    assert fallback.status == ours.status == "optimal"
+    assert fallback.lower == pytest.approx(ours.lower, rel=2e-3)
+    ev = np.linalg.eigvalsh(fw.reduced(fallback.weights))
+    assert ev[0] / ev[-1] == pytest.approx(fallback.lower, rel=1e-6)
