@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -109,18 +110,35 @@ def test_polled_neighbours_fill_only_when_drained_and_wait_fresh_polls() -> None
         ns = subscribe_neighbours(b, keys, [4, 9], polled=True)
         try:
             t = time.time()
+
+            def send(seq: int, t_sample: float, x: float) -> None:
+                a.put(keys.state(4), encode(AgentState(4, seq, t_sample, (x, 0, 0), (0, 0, 0))))
+                a.put(keys.state(9), b"\x00junk")
+                a.put(keys.state(9), encode(AgentState(9, seq, t_sample, (0, 9, 0), (0, 0, 0))))
+
+            send(1, t, 1.0)
+            time.sleep(0.2)
+            assert ns.slots == [None, None]  # no callback fills the slots: only a drain does
             deadline = time.monotonic() + 10
             while not ns.all_fresh(t) and time.monotonic() < deadline:
-                a.put(keys.state(4), encode(AgentState(4, 1, t, (1, 0, 0), (0, 0, 0))))
-                a.put(keys.state(9), b"\x00junk")
-                a.put(keys.state(9), encode(AgentState(9, 1, t, (0, 9, 0), (0, 0, 0))))
-                ns.wait_fresh(t, 0.1)  # polls the rings while it waits
+                ns.poll()
+                if not ns.all_fresh(t):
+                    send(1, t, 1.0)
+                    time.sleep(0.05)
             assert ns.slots[0][0].position == (1.0, 0.0, 0.0)
             assert ns.slots[1][0].position == (0.0, 9.0, 0.0)
-            assert ns.drops.total >= 1 and ns.polls >= 1
+            assert ns.drops.total >= 1
+            # a state sampled later arrives while wait_fresh sleeps: it is found by polling
+            later = t + 1.0
+            polls_before = ns.polls
+            timer = threading.Timer(0.05, send, (2, later, 2.0))
+            timer.start()
+            assert ns.wait_fresh(later, 5.0)
+            timer.join()
+            assert ns.slots[0][0].position == (2.0, 0.0, 0.0) and ns.polls > polls_before
             # nothing sampled later yet: a bounded wait returns False after about its timeout
             start = time.monotonic()
-            assert not ns.wait_fresh(t + 1.0, 0.05)
+            assert not ns.wait_fresh(later + 1.0, 0.05)
             assert 0.04 <= time.monotonic() - start < 1.0
         finally:
             ns.close()
