@@ -161,7 +161,9 @@ def test_box_fence_is_never_crossed_within_one_period(x, y, z, ux, uy, uz) -> No
     for a in range(3):
         after = own[a] + out.v[a] * dt
         assert lim.fence_min[a] - 1e-9 <= after <= lim.fence_max[a] + 1e-9
-    assert out.fence_clipped == (out.v != pytest.approx((ux, uy, uz)))
+    # a clip is counted exactly when the fence changed the command (however little)
+    free = command(own, [(x - ux, y - uy, z - uz)], (1.0,), 3, Limits(max_speed=100.0), dt)
+    assert out.fence_clipped == (out.v != free.v)
 
 
 def test_radius_fence_removes_only_the_outward_part() -> None:
