@@ -52,7 +52,7 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
 from swarmctl.link.frames import Origin
-from swarmctl.supervise import renice
+from swarmctl.supervise import realtime, renice
 
 SCHEMA = "swarmctl.agent/1"
 
@@ -97,6 +97,7 @@ class AgentSettings:
     initial_command: str = "fly"  # before any mode arrives: fly the zero field (acquire the shape)
     mode_query_timeout: float = 1.0
     nice: int = 0  # raise (0..19) when N agents share one host with the emulator: see docs
+    realtime: int = 0  # SCHED_RR priority (1..98) from take-off on; 0 = ordinary scheduling
 
     @property
     def id(self) -> int:
@@ -143,6 +144,7 @@ class AgentSettings:
             "initial_command": self.initial_command,
             "mode_query_timeout": self.mode_query_timeout,
             "nice": self.nice,
+            "realtime": self.realtime,
         }
 
     def write(self, path: str | os.PathLike) -> Path:
@@ -156,6 +158,7 @@ _OPTIONAL = {
     "schema", "bus", "stale_after", "max_speed", "altitude", "altitude_gain", "geofence", "origin",
     "shared_origin", "run_dir", "neighbour_wait", "takeoff_timeout", "land_timeout",
     "status_period", "pose_period", "initial_command", "mode_query_timeout", "nice",
+    "realtime",
 }
 
 
@@ -246,6 +249,10 @@ def settings_from_dict(raw: Any, where: str = "<settings>") -> AgentSettings:
     nice = raw.get("nice", 0)
     if not isinstance(nice, int) or isinstance(nice, bool) or not 0 <= nice <= 19:
         raise AgentError(f"{where}: field 'nice' must be an integer in 0..19, got {nice!r}")
+    rt = raw.get("realtime", 0)
+    if not isinstance(rt, int) or isinstance(rt, bool) or not 0 <= rt <= 98:
+        raise AgentError(f"{where}: field 'realtime' must be an integer in 0..98 (a SCHED_RR "
+                         f"priority; 0 = ordinary scheduling), got {rt!r}")
     shared = raw.get("shared_origin", False)
     if not isinstance(shared, bool):
         raise AgentError(f"{where}: field 'shared_origin' must be true or false")
@@ -272,7 +279,7 @@ def settings_from_dict(raw: Any, where: str = "<settings>") -> AgentSettings:
         pose_period=_number(raw, "pose_period", where, 0.2, positive=True),
         initial_command=initial,
         mode_query_timeout=_number(raw, "mode_query_timeout", where, 1.0, positive=True),
-        nice=nice,
+        nice=nice, realtime=rt,
     )
 
 
@@ -778,6 +785,8 @@ class AgentRuntime:
             self._drain_inboxes()
             self.startup["ready"] = time.perf_counter() - t0
             self._wait_neighbours()
+            if self.s.realtime:  # flight on: the control tick must not queue behind others
+                self.log(f"scheduling: {realtime(os.getpid(), self.s.realtime)}")
             self._takeoff()
             self._fly()
             if self.land_requested or self.exit_requested:

@@ -29,7 +29,7 @@ from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mi
 from swarmctl.errors import SwarmctlError
 from swarmctl.modes import ModeBook, ModeError
 from swarmctl.runrecord import RunLayout, new_run_dir
-from swarmctl.supervise import Exit, Supervisor, Waves
+from swarmctl.supervise import Exit, Supervisor, Waves, realtime, realtime_refusal
 
 PY = sys.executable
 
@@ -155,6 +155,7 @@ class RunPlan:
     ports: tuple[int, ...]  # vehicle i sends MAVLink to ports[i-1]
     duration: float | None
     bus_ports: tuple[int, ...] = ()  # peer mode: agent i's Zenoh session listens on bus_ports[i-1]
+    realtime: int = 0  # agents' SCHED_RR priority in flight (the emulator's is one above); 0 = off
 
     @property
     def n(self) -> int:
@@ -174,7 +175,7 @@ class RunPlan:
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: dict[str, Any] | None = None,
-            runs_base: str | Path = "runs") -> RunPlan:
+            runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
     config = load_swarm(config_path)
     mpath = Path(mission_path) if mission_path else config.mission
     if design is None:
@@ -199,7 +200,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration,
-                   bus_ports)
+                   bus_ports, agent_realtime(realtime, n))
     write_run_dir(plan, config_path, mpath if mode is None else None)
     return plan
 
@@ -234,7 +235,7 @@ def agent_settings(plan: RunPlan, i: int):
         status_period=1.0 / c.status_hz,
         # Processes start one after another on a shared host: big swarms need longer waits.
         neighbour_wait=30.0 + 1.0 * plan.n, takeoff_timeout=60.0 + 1.0 * plan.n,
-        nice=agent_nice(plan.n),
+        nice=agent_nice(plan.n), realtime=plan.realtime,
     )
 
 
@@ -274,6 +275,32 @@ def agent_nice(n: int) -> int:
     100 agents took off); at 19 they weigh 1.5:1. Any user may lower their own priority; small
     swarms keep 0."""
     return 0 if n <= 8 else 10 if n < 50 else 19
+
+
+REALTIME_FROM = 50  # agents: below this the ordinary scheduler keeps every latency under 2 ms
+
+
+def agent_realtime(choice: str, n: int) -> int:
+    """The agents' real-time priority for `--realtime` `choice` (0 = ordinary scheduling).
+
+    auto: SCHED_RR priority 1 from REALTIME_FROM agents when this host allows it, else off (the
+    nice levels above still apply); on: always, refused when the host does not allow it; off:
+    never. The emulator runs one level above the agents (its telemetry feeds all of them); the
+    GCS stays an ordinary process below both (monitoring must never delay a control tick:
+    with the GCS above the agents, its burst of 100 poses every 0.2 s made 11 % of those ticks
+    late)."""
+    if choice not in ("auto", "on", "off"):
+        raise LaunchError(f"--realtime {choice!r}: expected auto, on or off")
+    if choice == "off" or (choice == "auto" and n < REALTIME_FROM):
+        return 0
+    refusal = realtime_refusal()
+    if refusal is None:
+        return 1
+    if choice == "on":
+        raise LaunchError(f"--realtime on: this host refuses real-time scheduling ({refusal}); "
+                          "it needs root, CAP_SYS_NICE or `ulimit -r` >= 2; or use "
+                          "--realtime auto (falls back to nice levels)")
+    return 0
 
 
 def sim_config(plan: RunPlan) -> dict[str, Any]:
@@ -418,6 +445,9 @@ class Launch:
             self.say(f"starting emulator ({self.plan.n} vehicles)")
             self.sup.start("sim", self.sim_args())
             self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
+            if self.plan.realtime:  # one level above the agents: every vehicle's telemetry
+                self.say(f"emulator: {realtime(self.sup.pids()['sim'], self.plan.realtime + 1)}"
+                         f"; agents at SCHED_RR {self.plan.realtime} once airborne")
             self.say(f"starting ground station (bus hub {self.plan.hub})")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)

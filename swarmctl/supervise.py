@@ -5,7 +5,8 @@ so `killpg` stops the child and anything the child spawned; `stop_all` sends SIG
 group, waits (bounded), then SIGKILLs what is left and reaps everything, so no orphan survives the
 run. `poll` reports children that exited since the previous call (a crash is reported once).
 `Waves` schedules big groups of children a few at a time; `renice` lowers a child's priority
-(every thread and its autogroup: niceness alone does not rank separate sessions).
+(every thread and its autogroup: niceness alone does not rank separate sessions); `realtime`
+puts a process's threads under the real-time round-robin policy (big swarms on few cores).
 """
 
 from __future__ import annotations
@@ -167,6 +168,50 @@ def renice(pid: int, nice: int, group: bool = False) -> str:
         except (OSError, IndexError, ValueError):
             pass  # no autogroup scheduling: thread niceness is all there is
     return ", ".join(done)
+
+
+def realtime(pid: int, priority: int) -> str:
+    """Put every thread of process `pid` under SCHED_RR at `priority` (1 = the lowest real-time
+    level, above every ordinary thread); threads it creates later inherit it. Returns what took
+    effect, for the log; never raises (a thread may end meanwhile, the OS may refuse).
+
+    Why: 100 agents waking on the same tick on 2 cores queue behind each other's time slices
+    under the ordinary scheduler (CFS): measured at 100 x 20 Hz, ticks woke p99 43 ms late and
+    10 % of them missed a neighbour's state. Real-time threads run until they block, in
+    priority order, so each agent's short tick runs at once (p99 lateness 16 ms, latency p99
+    2 ms). Linux caps real-time threads at 95 % of the CPU (kernel.sched_rt_runtime_us), so a
+    runaway agent cannot lock the host.
+    """
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    done, refused = 0, ""
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            done += 1
+        except ProcessLookupError:
+            continue  # the thread ended meanwhile
+        except OSError as exc:
+            refused = exc.strerror or str(exc)
+    if refused and not done:
+        return f"real-time not set ({refused})"
+    return f"SCHED_RR priority {priority} ({done} thread(s))"
+
+
+def realtime_refusal() -> str | None:
+    """Why this process may not use real-time scheduling, or None if it may (probed on the
+    calling thread, which is put back at once). Needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO
+    of at least 2 (`ulimit -r`)."""
+    try:
+        before = os.sched_getscheduler(0)
+        param = os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(2))
+        os.sched_setscheduler(0, before, param)
+        return None
+    except (OSError, AttributeError) as exc:  # AttributeError: not Linux
+        return getattr(exc, "strerror", None) or str(exc)
 
 
 def _killpg(pid: int, sig: int) -> None:

@@ -48,6 +48,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bus", choices=("auto", "peer", "client"), default="auto",
                         help="bus topology: neighbour mesh of peers (auto), or the GCS as "
                              "router and agents as clients")
+    parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
+                        help="agents' real-time scheduling (as `swarmctl run --realtime`)")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -157,14 +159,15 @@ def bench_formation(n: int, workdir: Path, chosen: dict[int, Path] | None = None
 
 
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
-              design: dict, bus: str = "auto") -> dict:
+              design: dict, bus: str = "auto", realtime: str = "auto") -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
     h = min(float(design["gain"]["h"]), 1.5 / float(design["stress"]["lambda_max"]))
     cfg = _swarm_file(workdir, n, formation, rate, h, bus)
     run_dir = workdir / f"run{n}-{rate:g}"
-    plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design)
+    plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
+                   realtime=realtime)
     sampler = _Sampler(RunLayout(run_dir).run_json)
     sampler.start()
     t0 = time.time()
@@ -192,7 +195,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     land = [e["t"] for e in events if e["kind"] == "mode" and e.get("command") == "land"]
     t_a = form[0] + 2.0 if form else t0
     t_b = land[0] if land else time.time()
-    lat, late, ticks, span = [], [], 0, 0.0
+    lat, late, old, ticks, span = [], [], [], 0, 0.0
     for i in range(1, n + 1):
         try:
             c = read_csv(lay.agent_csv(i))
@@ -201,6 +204,11 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         sel = (c["t"] >= t_a) & (c["t"] <= t_b)
         lat.append(c["latency"][sel])
         late.append(c["lateness"][sel])
+        # the honest companion of the latency: ticks that decided with some neighbour's state
+        # from an earlier tick (it was late, so this tick did not wait for it past its deadline)
+        ages = [c[k][sel] for k in c if k.startswith("age_")]
+        if ages:
+            old.append(np.nanmax(np.column_stack(ages), axis=1) > 1.0 / rate)
         ticks += int(sel.sum())
         span = max(span, t_b - t_a)
     lat_a = np.concatenate(lat) if lat else np.array([])
@@ -227,6 +235,8 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "startup_airborne_s": round(form[0] - t0, 2) if form else None,
         "latency_ms": (round(p50, 3), round(p99, 3)), "jitter_ms": (round(j50, 3), round(j99, 3)),
         "achieved_hz": round(achieved, 2),
+        "old_sample_pct": round(100 * float(np.concatenate(old).mean()), 2) if old else None,
+        "scheduling": f"SCHED_RR {plan.realtime}" if plan.realtime else "nice",
         "cpu_agent_pct": round(mean([mean(sampler.cpu[k]) for k in agents]), 1),
         "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
         "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),
@@ -246,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
     print("swarm benchmark (shared 2-core host: indicative numbers)", flush=True)
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
-          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8}", flush=True)
+          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5}  sched",
+          flush=True)
     from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
 
@@ -260,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
               f"lambda_max {design['stress']['lambda_max']:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
         for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
-            res = bench_one(n, r, args.hold, base, formation, design, args.bus)
+            res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
@@ -268,7 +279,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['cpu_agent_pct']:>10} {res['rss_agent_mb']:>8} {res['cpu_sim_pct']:>5} "
                   f"{res['cpu_gcs_pct']:>5} {res['states_per_s']:>8} {res['delivered_per_s']:>8} "
                   f"{res['startup_alive_s']!s:>6} {res['startup_airborne_s']!s:>6} "
-                  f"{res['shape_error']:>8.4f}  exit {res['exit']}", flush=True)
+                  f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5}  "
+                  f"{res['scheduling']}  exit {res['exit']}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
     if not args.keep:

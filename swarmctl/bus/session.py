@@ -124,6 +124,10 @@ class BusConfig:
         conf.insert_json5("scouting/multicast/enabled", "false")
         if self.mode != "client":
             conf.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
+        import os
+        if os.environ.get("SWARMCTL_LOWLAT"):
+            conf.insert_json5("transport/unicast/lowlatency", "true")
+            conf.insert_json5("transport/unicast/qos/enabled", "false")
         return conf
 
 

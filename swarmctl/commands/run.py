@@ -16,6 +16,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-dir", help="run directory (default runs/<UTC stamp>-<swarm>)")
     parser.add_argument("--no-plots", action="store_true", help="do not write plots at the end")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
+                        help="agents under real-time round-robin scheduling once airborne "
+                             "(auto: from 50 agents, when the host allows it; docs/runtime.md)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
-                   duration=args.duration, run_dir=args.run_dir)
+                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime)
     code = Launch(plan, quiet=args.quiet).run()
     if not args.no_plots:
         from swarmctl.runplots import report

@@ -55,6 +55,8 @@ BAD = [
     (lambda r: r.update(initial_command="go"), "initial_command"),
     (lambda r: r.update(shared_origin="yes"), "shared_origin"),
     (lambda r: r.update(nice=25), "'nice' must be an integer in 0..19"),
+    (lambda r: r.update(realtime=99), "'realtime' must be an integer in 0..98"),
+    (lambda r: r.update(realtime=True), "'realtime' must be an integer in 0..98"),
 ]
 
 

@@ -112,3 +112,18 @@ def test_agents_get_one_zenoh_worker_thread_and_a_lower_priority(monkeypatch):
     monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
     assert launch.agent_env() == {}  # the user's choice wins
     assert [launch.agent_nice(n) for n in (1, 8, 9, 49, 50, 100)] == [0, 0, 10, 10, 19, 19]
+
+
+def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
+    from swarmctl import launch
+
+    monkeypatch.setattr(launch, "realtime_refusal", lambda: None)
+    assert [launch.agent_realtime("auto", n) for n in (8, 49, 50, 100)] == [0, 0, 1, 1]
+    assert launch.agent_realtime("on", 8) == 1 and launch.agent_realtime("off", 100) == 0
+    monkeypatch.setattr(launch, "realtime_refusal", lambda: "Operation not permitted")
+    assert launch.agent_realtime("auto", 100) == 0  # falls back to the nice levels
+    with pytest.raises(launch.LaunchError, match=r"refuses real-time scheduling \(Operation not "
+                       r"permitted\); it needs root, CAP_SYS_NICE or `ulimit -r` >= 2"):
+        launch.agent_realtime("on", 100)
+    with pytest.raises(launch.LaunchError, match="--realtime 'yes': expected auto, on or off"):
+        launch.agent_realtime("yes", 8)

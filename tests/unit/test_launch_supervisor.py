@@ -134,3 +134,30 @@ def test_supervisor_start_with_nice(tmp_path):
         assert os.getpriority(os.PRIO_PROCESS, c.popen.pid) == 5
     finally:
         sup.stop_all(timeout=2)
+
+
+def test_realtime_puts_every_thread_of_a_child_under_round_robin():
+    import subprocess
+
+    from swarmctl.supervise import realtime, realtime_refusal
+
+    code = "import threading, time; threading.Thread(target=time.sleep, args=(20,)).start(); " \
+           "time.sleep(20)"
+    p = subprocess.Popen([PY, "-c", code], start_new_session=True)
+    try:
+        time.sleep(0.5)
+        refusal = realtime_refusal()
+        said = realtime(p.pid, 1)
+        tids = [int(t) for t in os.listdir(f"/proc/{p.pid}/task")]
+        if refusal is not None:  # an unprivileged host: said so, nothing changed, no exception
+            assert said.startswith("real-time not set (")
+            assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in tids)
+            return
+        assert said == f"SCHED_RR priority 1 ({len(tids)} thread(s))" and len(tids) == 2
+        assert all(os.sched_getscheduler(t) == os.SCHED_RR for t in tids)
+        assert all(os.sched_getparam(t).sched_priority == 1 for t in tids)
+    finally:
+        p.kill()
+        p.wait()
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the probe put this thread back
+    assert realtime(p.pid, 1).startswith("SCHED_RR priority 1 (0 thread")  # gone: no raise
