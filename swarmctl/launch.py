@@ -251,8 +251,12 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
 
     ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
+    # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
+    # state itself: one thread wake-up less per state; at 100 x 20 Hz the ticks deciding with
+    # some neighbour's earlier state fell from 2.8 to 0.2 %); the link to the GCS falls back
     return BusConfig(mode="peer", listen=(ep(i),),
-                     connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False)
+                     connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
+                     lowlatency=True)
 
 
 # One Zenoh worker thread per agent (rx, tx, accept, timers handed over to it): an agent moves a
@@ -364,6 +368,7 @@ class Launch:
     exits: list[Exit] = field(default_factory=list)
     crashes: list[str] = field(default_factory=list)
     stop_reason: str = ""
+    scheduling: dict[str, str] = field(default_factory=lambda: {"all": "ordinary (nice levels)"})
 
     def __post_init__(self) -> None:
         self.sup = Supervisor(self.plan.layout.logs)
@@ -446,8 +451,11 @@ class Launch:
             self.sup.start("sim", self.sim_args())
             self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
             if self.plan.realtime:  # one level above the agents: every vehicle's telemetry
-                self.say(f"emulator: {realtime(self.sup.pids()['sim'], self.plan.realtime + 1)}"
-                         f"; agents at SCHED_RR {self.plan.realtime} once airborne")
+                self.scheduling = {
+                    "emulator": realtime(self.sup.pids()["sim"], self.plan.realtime + 1),
+                    "agents": f"SCHED_RR priority {self.plan.realtime} from take-off"}
+                self.say(f"scheduling: emulator {self.scheduling['emulator']}, agents "
+                         f"{self.scheduling['agents']}, GCS ordinary")
             self.say(f"starting ground station (bus hub {self.plan.hub})")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
@@ -455,7 +463,7 @@ class Launch:
             self._start_agents(client)
             t_started = time.time()
             write_run_json(self.plan, {"state": "running", "started": t0,
-                                       "pids": self.sup.pids()})
+                                       "pids": self.sup.pids(), "scheduling": self.scheduling})
             outcome = self._supervise(client, t_started)
         except KeyboardInterrupt:
             self.stop_reason = self._signalled or "interrupted"

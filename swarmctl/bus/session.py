@@ -42,6 +42,10 @@ class BusConfig:
 
     ``listen`` defaults to ``tcp/127.0.0.1:0`` for peers (needed for the gossip mesh) and to nothing
     for clients. ``connect_timeout`` bounds the connectivity check of :func:`open_session`.
+    ``lowlatency``: Zenoh's low-latency transport on links where both ends ask for it (a
+    ``put`` writes to the socket on the caller's thread instead of waking Zenoh's TX thread;
+    no QoS priorities, which swarmctl does not use); a link to a session without it falls back
+    to the ordinary transport. The launcher sets it on the agents' neighbour links.
     """
 
     mode: str = "peer"
@@ -49,6 +53,7 @@ class BusConfig:
     listen: tuple[str, ...] | None = None
     connect_timeout: float = 5.0
     gossip: bool = True
+    lowlatency: bool = False
 
     def __post_init__(self) -> None:
         if self.listen is None:  # normalise, so equal configs compare equal after a round trip
@@ -78,16 +83,21 @@ class BusConfig:
             "listen": list(self.listen_endpoints),
             "connect_timeout": self.connect_timeout,
             "gossip": self.gossip,
+            "lowlatency": self.lowlatency,
         }
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], where: str = "bus") -> BusConfig:
         if not isinstance(raw, Mapping):
             raise BusError(f"{where} must be an object with mode/connect/listen")
-        unknown = set(raw) - {"mode", "connect", "listen", "connect_timeout", "gossip"}
+        unknown = set(raw) - {"mode", "connect", "listen", "connect_timeout", "gossip",
+                              "lowlatency"}
         if unknown:
             raise BusError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: mode, connect, "
-                           "listen, connect_timeout, gossip")
+                           "listen, connect_timeout, gossip, lowlatency")
+        if not isinstance(raw.get("lowlatency", False), bool):
+            raise BusError(f"{where}.lowlatency must be true or false, got "
+                           f"{raw['lowlatency']!r}")
 
         def endpoints(name: str) -> tuple[str, ...] | None:
             value = raw.get(name)
@@ -108,6 +118,7 @@ class BusConfig:
                 listen=endpoints("listen"),
                 connect_timeout=float(raw.get("connect_timeout", 5.0)),
                 gossip=bool(raw.get("gossip", True)),
+                lowlatency=raw.get("lowlatency", False),
             )
         except (TypeError, ValueError) as exc:
             raise BusError(f"{where}: {exc}") from exc

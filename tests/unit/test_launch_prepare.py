@@ -81,6 +81,7 @@ def test_prepare_writes_only_each_agents_row(tmp_path):
         lower = [own(j) for j in s["row"]["neighbours"] if j < i]
         assert s["bus"]["connect"] == [plan.hub, *lower] and plan.hub.startswith("tcp/127.0.0.1:")
         assert s["bus"]["listen"] == [own(i)] and s["bus"]["gossip"] is False
+        assert s["bus"]["lowlatency"] is True  # agent-agent links; the GCS link falls back
     assert len(set(plan.bus_ports)) == 8
     run = json.loads(lay.run_json.read_text())
     assert run["state"] == "prepared" and run["n"] == 8

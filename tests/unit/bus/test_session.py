@@ -142,3 +142,29 @@ def test_polled_neighbours_fill_only_when_drained_and_wait_fresh_polls() -> None
             assert 0.04 <= time.monotonic() - start < 1.0
         finally:
             ns.close()
+
+
+def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> None:
+    router_ep, peer_ep = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(2))
+    keys = SwarmKeys("unit")
+    fast = dict(mode="peer", gossip=False, lowlatency=True)
+    assert BusConfig.from_dict(BusConfig(**fast).to_dict()) == BusConfig(**fast)
+    with pytest.raises(BusError, match=r"bus.lowlatency must be true or false, got 'yes'"):
+        BusConfig.from_dict({"lowlatency": "yes"})
+    with open_session(BusConfig(mode="router", listen=(router_ep,))) as router, \
+            open_session(BusConfig(listen=(peer_ep,), connect=(router_ep,), **fast)) as a, \
+            open_session(BusConfig(listen=(), connect=(router_ep, peer_ep), **fast)) as b:
+        at_b = subscribe_neighbours(b, keys, [1], polled=True)
+        at_router = subscribe_neighbours(router, keys, [1], polled=True)
+        try:
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and not (at_b.slots[0] and at_router.slots[0]):
+                a.put(keys.state(1), encode(AgentState(1, 1, time.time(), (1, 2, 3), (0, 0, 0))))
+                time.sleep(0.05)
+                at_b.poll()
+                at_router.poll()
+            assert at_b.slots[0] is not None and at_router.slots[0] is not None
+            assert at_b.slots[0][0].position == (1.0, 2.0, 3.0)
+        finally:
+            at_b.close()
+            at_router.close()

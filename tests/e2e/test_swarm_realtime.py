@@ -1,0 +1,44 @@
+"""End-to-end: `--realtime on` (what big swarms get by default): the emulator runs under
+SCHED_RR one level above the agents, each agent puts all its threads under SCHED_RR once it
+takes off, the run completes and the run directory says which scheduling was used."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+import pytest
+
+from swarmctl.runrecord import RunLayout
+from swarmctl.supervise import realtime_refusal
+from tests.e2e.test_swarm_flight import _write_inputs, launch_args
+
+pytestmark = pytest.mark.e2e
+
+
+def test_realtime_on_flies_under_round_robin_and_records_it(tmp_path):
+    refusal = realtime_refusal()
+    if refusal is not None:
+        pytest.skip(f"this host refuses real-time scheduling ({refusal})")
+    cfg, design = _write_inputs(tmp_path)
+    cfg.write_text(cfg.read_text().replace("mission: mission.yaml\n", ""))
+    run_dir = tmp_path / "run"
+    args = launch_args(tmp_path, cfg, design, run_dir)
+    if design is None:
+        args += ["--mode", "form", "--duration", "4", "--realtime", "on"]
+    else:  # stand-in design: the driver script has no options
+        args = [sys.executable, "-c", args[2].replace(
+            "design=json.load", "mode='form', duration=4.0, realtime='on', design=json.load")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    lay = RunLayout(run_dir)
+    info = json.loads(lay.run_json.read_text())
+    assert info["outcome"] == "completed"
+    assert info["scheduling"]["emulator"].startswith("SCHED_RR priority 2 (")
+    assert info["scheduling"]["agents"] == "SCHED_RR priority 1 from take-off"
+    for i in range(1, 9):
+        assert json.loads(lay.agent_settings(i).read_text())["realtime"] == 1
+        log = (lay.agents / f"agent-{i}.log").read_text()
+        assert re.search(r"scheduling: SCHED_RR priority 1 \(\d+ thread\(s\)\)", log), log[-800:]
