@@ -331,6 +331,31 @@ def lower_priority(nice: int) -> str:
     return renice(os.getpid(), nice, group=os.getsid(0) == os.getpid())
 
 
+class OverloadWatch:
+    """Under real-time scheduling, whether the host keeps up: over each window of `window`
+    ticks, more than `limit` of them starting over half a period late means the real-time
+    agents together want more CPU than there is, which starves the ordinary processes (GCS,
+    launcher, agents still starting). The agent then goes back to ordinary scheduling, for good.
+    Measured: 100 agents x 20 Hz under SCHED_RR, p99 lateness 17 ms of a 50 ms period (well
+    inside); 100 x 50 Hz wants ~2.5 cores of agent ticks alone."""
+
+    def __init__(self, window: int, limit: float = 0.1) -> None:
+        self.window, self.limit = max(1, window), limit
+        self.ticks = self.late = 0
+
+    def tick(self, late: float, period: float) -> str | None:
+        """Count one tick; returns why to leave real-time scheduling, at most once a window."""
+        self.ticks += 1
+        self.late += late > period / 2
+        if self.ticks < self.window:
+            return None
+        late_ticks, self.ticks, self.late = self.late, 0, 0
+        if late_ticks > self.limit * self.window:
+            return (f"{late_ticks} of the last {self.window} ticks started more than half a "
+                    "period late")
+        return None
+
+
 class _Stop(Exception):
     """Raised inside bounded waits when SIGTERM/SIGINT asked the agent to stop."""
 
@@ -402,6 +427,8 @@ class AgentRuntime:
         # bounded (an hour at 50 Hz): the exit summary's percentiles, without unbounded growth
         self.latencies: deque[float] = deque(maxlen=180_000)
         self.lateness: deque[float] = deque(maxlen=180_000)
+        self.realtime_on = False  # SCHED_RR in effect (settings.realtime, until overloaded)
+        self.overload_flag = StateFlags(0)  # OVERLOADED once it left real-time scheduling
         self.stale_now: tuple[int, ...] = ()
         self.flags = 0
         self.vehicle = None
@@ -660,6 +687,22 @@ class AgentRuntime:
         if self.session is not None:
             self.status_pub.put(encode_status(status))
 
+    # ---------------------------------------------------------------- real-time scheduling
+    def _overloaded_neighbour(self) -> str | None:
+        for slot in self.neighbours.slots:
+            if slot is not None and slot[0].flags & StateFlags.OVERLOADED:
+                return f"neighbour {slot[0].id} left it: the host is overloaded"
+        return None
+
+    def _leave_realtime(self, k: int, why: str) -> None:
+        """Back to ordinary scheduling, and say so in every state from now on: one agent
+        leaving alone would starve under the others (seen: the GCS lost it after 10 s without
+        a status), so its neighbours follow, and theirs, across the formation graph."""
+        self.realtime_on = False
+        self.overload_flag = StateFlags.OVERLOADED
+        self.log(f"tick {k}: leaving real-time scheduling ({why}): "
+                 f"{realtime(os.getpid(), 0)}, nice {self.s.nice}")
+
     # ---------------------------------------------------------------- control loop
     def _fly(self) -> None:
         s = self.s
@@ -678,6 +721,7 @@ class AgentRuntime:
         self.phase = Phase.FLYING
         self.log(f"flying: period {P:g} s, mode {self.schedule.active.name!r}")
         k = tick_index(time.time(), P)
+        watch = OverloadWatch(round(1.0 / P)) if self.realtime_on else None
         last_stale: tuple[int, ...] = ()
         last_own_stale = False
         while True:
@@ -687,6 +731,11 @@ class AgentRuntime:
                 time.sleep(delay)
             start = time.time()
             late = start - t_k
+            if watch is not None:
+                why = watch.tick(late, P) or self._overloaded_neighbour()
+                if why:
+                    watch = None
+                    self._leave_realtime(k, why)
             if late > P:  # missed whole ticks (machine busy): skip to the next one, count it
                 self.overruns += 1
                 k = tick_index(start, P)
@@ -740,7 +789,7 @@ class AgentRuntime:
             self.ticks += 1
             self.speed_clips += out.speed_clipped
             self.fence_clips += out.fence_clipped
-            flags = StateFlags.AIRBORNE
+            flags = StateFlags.AIRBORNE | self.overload_flag
             if hold:
                 flags |= StateFlags.HOLD
                 self.phase = Phase.HOLD
@@ -786,7 +835,9 @@ class AgentRuntime:
             self.startup["ready"] = time.perf_counter() - t0
             self._wait_neighbours()
             if self.s.realtime:  # flight on: the control tick must not queue behind others
-                self.log(f"scheduling: {realtime(os.getpid(), self.s.realtime)}")
+                said = realtime(os.getpid(), self.s.realtime)
+                self.realtime_on = said.startswith("SCHED_RR")
+                self.log(f"scheduling: {said}")
             self._takeoff()
             self._fly()
             if self.land_requested or self.exit_requested:

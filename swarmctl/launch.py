@@ -200,7 +200,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration,
-                   bus_ports, agent_realtime(realtime, n))
+                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz))
     write_run_dir(plan, config_path, mpath if mode is None else None)
     return plan
 
@@ -282,20 +282,28 @@ def agent_nice(n: int) -> int:
 
 
 REALTIME_FROM = 50  # agents: below this the ordinary scheduler keeps every latency under 2 ms
+# agent ticks per second per CPU that real-time scheduling may take on: an agent tick costs
+# ~0.65 ms of CPU at 100 agents (both its threads) plus ~0.12 ms of the emulator's, so 1000/s
+# keep ~80 % of a core busy; more real-time work than the CPUs can do starves every ordinary
+# process (at 100 x 50 Hz the GCS lost agents still waiting to take off: liveliness gone)
+REALTIME_TICKS_PER_CPU = 1000
 
 
-def agent_realtime(choice: str, n: int) -> int:
+def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
     """The agents' real-time priority for `--realtime` `choice` (0 = ordinary scheduling).
 
-    auto: SCHED_RR priority 1 from REALTIME_FROM agents when this host allows it, else off (the
-    nice levels above still apply); on: always, refused when the host does not allow it; off:
-    never. The emulator runs one level above the agents (its telemetry feeds all of them); the
-    GCS stays an ordinary process below both (monitoring must never delay a control tick:
-    with the GCS above the agents, its burst of 100 poses every 0.2 s made 11 % of those ticks
-    late)."""
+    auto: SCHED_RR priority 1 from REALTIME_FROM agents, when n x rate_hz fits the CPUs
+    (REALTIME_TICKS_PER_CPU) and this host allows it, else off (the nice levels above still
+    apply); on: always, refused when the host does not allow it; off: never. In flight an
+    agent that cannot keep its ticks leaves real-time scheduling and its neighbours follow
+    (agent.OverloadWatch). The emulator runs one level above the agents (its telemetry feeds
+    all of them); the GCS stays an ordinary process below both (monitoring must never delay a
+    control tick: with the GCS above the agents, its burst of 100 poses every 0.2 s made 11 %
+    of those ticks late)."""
     if choice not in ("auto", "on", "off"):
         raise LaunchError(f"--realtime {choice!r}: expected auto, on or off")
-    if choice == "off" or (choice == "auto" and n < REALTIME_FROM):
+    fits = n * rate_hz <= REALTIME_TICKS_PER_CPU * (os.cpu_count() or 1)
+    if choice == "off" or (choice == "auto" and (n < REALTIME_FROM or not fits)):
         return 0
     refusal = realtime_refusal()
     if refusal is None:

@@ -180,16 +180,20 @@ def realtime(pid: int, priority: int) -> str:
     10 % of them missed a neighbour's state. Real-time threads run until they block, in
     priority order, so each agent's short tick runs at once (p99 lateness 16 ms, latency p99
     2 ms). Linux caps real-time threads at 95 % of the CPU (kernel.sched_rt_runtime_us), so a
-    runaway agent cannot lock the host.
+    runaway agent cannot lock the host; but more real-time work than the CPUs can do starves
+    every ordinary process (the GCS lost an agent's liveliness at 100 agents x 50 Hz), which is
+    why agents watch their own ticks (agent.OverloadWatch). `priority` 0 puts the threads back
+    under ordinary scheduling (their niceness is kept).
     """
     try:
         tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
     except OSError:
         tids = [pid]
+    policy = os.SCHED_RR if priority else os.SCHED_OTHER  # 0: back to ordinary (nice kept)
     done, refused = 0, ""
     for tid in tids:
         try:
-            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
             done += 1
         except ProcessLookupError:
             continue  # the thread ended meanwhile
@@ -197,6 +201,8 @@ def realtime(pid: int, priority: int) -> str:
             refused = exc.strerror or str(exc)
     if refused and not done:
         return f"real-time not set ({refused})"
+    if not priority:
+        return f"ordinary scheduling ({done} thread(s))"
     return f"SCHED_RR priority {priority} ({done} thread(s))"
 
 

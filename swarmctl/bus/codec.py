@@ -62,6 +62,7 @@ class StateFlags(enum.IntFlag):
     SPEED_CLIPPED = 8  # this tick's command was clipped by the speed limit
     FENCE_CLIPPED = 16  # ... or by the geofence
     LANDING = 32
+    OVERLOADED = 64  # left real-time scheduling: the host cannot keep up (neighbours follow)
 
 
 class RequestKind(enum.IntEnum):

@@ -101,3 +101,18 @@ def test_cli_check_and_error_exit(tmp_path, capsys) -> None:
     path.write_text(json.dumps(raw))
     assert main(["agent", str(path)]) == 2
     assert "'dimension' must be 2 or 3" in capsys.readouterr().err
+
+
+def test_overload_watch_leaves_real_time_only_when_a_window_has_too_many_late_ticks() -> None:
+    from swarmctl.agent import OverloadWatch
+
+    P = 0.05
+    w = OverloadWatch(window=20, limit=0.1)
+    # 2 of 20 ticks over half a period late (10 %): keeps up
+    assert [w.tick(0.03 if i < 2 else 0.001, P) for i in range(20)] == [None] * 20
+    # late but under half a period, however often: keeps up
+    assert all(w.tick(0.024, P) is None for _ in range(40))
+    # 3 of 20: overloaded, said once, at the end of the window
+    said = [w.tick(0.03 if i < 3 else 0.001, P) for i in range(20)]
+    assert said[:-1] == [None] * 19
+    assert said[-1] == "3 of the last 20 ticks started more than half a period late"

@@ -119,7 +119,12 @@ def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
     from swarmctl import launch
 
     monkeypatch.setattr(launch, "realtime_refusal", lambda: None)
-    assert [launch.agent_realtime("auto", n) for n in (8, 49, 50, 100)] == [0, 0, 1, 1]
+    monkeypatch.setattr(launch.os, "cpu_count", lambda: 2)
+    assert [launch.agent_realtime("auto", n, 20.0) for n in (8, 49, 50, 100)] == [0, 0, 1, 1]
+    # more agent ticks than 2 CPUs can take under real-time scheduling: ordinary scheduling
+    assert launch.agent_realtime("auto", 100, 50.0) == 0
+    assert launch.agent_realtime("auto", 50, 50.0) == 0
+    assert launch.agent_realtime("on", 100, 50.0) == 1  # the user's choice wins
     assert launch.agent_realtime("on", 8) == 1 and launch.agent_realtime("off", 100) == 0
     monkeypatch.setattr(launch, "realtime_refusal", lambda: "Operation not permitted")
     assert launch.agent_realtime("auto", 100) == 0  # falls back to the nice levels

@@ -156,6 +156,8 @@ def test_realtime_puts_every_thread_of_a_child_under_round_robin():
         assert said == f"SCHED_RR priority 1 ({len(tids)} thread(s))" and len(tids) == 2
         assert all(os.sched_getscheduler(t) == os.SCHED_RR for t in tids)
         assert all(os.sched_getparam(t).sched_priority == 1 for t in tids)
+        assert realtime(p.pid, 0) == "ordinary scheduling (2 thread(s))"  # the way back
+        assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in tids)
     finally:
         p.kill()
         p.wait()
