@@ -302,7 +302,7 @@ def load_settings(path: str | os.PathLike, **overrides: Any) -> AgentSettings:
 # ====================================================================== run time
 
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
-             "speed_clip", "fence_clip", "latency", "lateness")
+             "speed_clip", "fence_clip", "latency", "lateness", "published", "sent")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
 
 
@@ -748,6 +748,7 @@ class AgentRuntime:
                 return
             own = v.position
             self._publish_state(t_k, pose=k % pose_every == 0)
+            published = time.time() - t_k
             # wait (bounded: half a period) until every neighbour's state for this tick is in
             ns.wait_fresh(t_k - fresh_margin, t_k + fresh_margin - time.time(),
                           give_up_before=t_k - s.stale_after)
@@ -784,6 +785,7 @@ class AgentRuntime:
             out = command(own, others, self.coeffs, m, limits, P, hold=hold)
             v.send_velocity(*out.v)
             sent = time.perf_counter()
+            sent_wall = time.time() - t_k
             newest_rx = max((sl[1] for sl in snapshot if sl is not None), default=None)
             latency = sent - newest_rx if newest_rx is not None else float("nan")
             self.ticks += 1
@@ -811,7 +813,7 @@ class AgentRuntime:
             csv.write(f"{t_k:.3f},{k},{own[0]:.4f},{own[1]:.4f},{own[2]:.4f},{out.v[0]:.4f},"
                       f"{out.v[1]:.4f},{out.v[2]:.4f},{mode.seq},{int(hold)},"
                       f"{int(out.speed_clipped)},{int(out.fence_clipped)},{latency:.6f},"
-                      f"{late:.6f},{ages}\n")
+                      f"{late:.6f},{published:.6f},{sent_wall:.6f},{ages}\n")
             if time.monotonic() >= self._next_status:
                 self._status()
                 csv.flush()  # readers (GCS, tests) see rows within one status period

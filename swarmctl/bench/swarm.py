@@ -5,6 +5,9 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
 
   start-up      s from launch to the last agent's liveliness token / to all N airborne
   latency       neighbour state received -> setpoint sent (agent CSV `latency`), p50 / p99, ms
+  e2e           newest neighbour state published -> setpoint sent (joins the agents' CSVs:
+                adds the bus transit and any wait for the agent to be scheduled), p50 / p99, ms
+  old%          ticks that decided with some neighbour's state from an earlier tick
   jitter        tick start - tick time (agent CSV `lateness`), p50 / p99, ms; achieved rate
   cpu / rss     per agent process (mean over agents, sampled during the hold), % of one core, MB
   sim, gcs      CPU of the emulator and of the ground station, %
@@ -158,6 +161,39 @@ def bench_formation(n: int, workdir: Path, chosen: dict[int, Path] | None = None
     return generic_formation(n, seed=n, path=workdir / f"generic{n}.yaml")
 
 
+def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: float) -> np.ndarray:
+    """Per agent tick in [t_a, t_b]: setpoint sent - publication of the newest neighbour state
+    it used, on the shared clock (s). Stricter than the loop's own `latency` (newest state seen
+    -> sent): it adds the bus transit and any time the state waited for the agent to run. The
+    state a tick used is found from its age (sample tick = round((sent - age) / period))."""
+    pub = {}
+    for j, c in csvs.items():
+        if "published" in c:
+            order = np.argsort(c["tick"])
+            pub[j] = (c["tick"][order], c["published"][order])
+    out = []
+    for c in csvs.values():
+        if "sent" not in c:
+            continue
+        sel = (c["t"] >= t_a) & (c["t"] <= t_b)
+        k = c["tick"][sel]
+        sent = k * period + c["sent"][sel]
+        newest = np.full(len(k), -np.inf)
+        for name in c:
+            if not name.startswith("age_") or int(name[4:]) not in pub:
+                continue
+            ticks_j, pub_j = pub[int(name[4:])]
+            if not len(ticks_j):
+                continue
+            kj = np.round((sent - c[name][sel]) / period)
+            at = np.clip(np.searchsorted(ticks_j, kj), 0, len(ticks_j) - 1)
+            when = np.where(ticks_j[at] == kj, kj * period + pub_j[at], -np.inf)
+            newest = np.maximum(newest, when)
+        ok = np.isfinite(newest)
+        out.append(sent[ok] - newest[ok])
+    return np.concatenate(out) if out else np.array([])
+
+
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
               design: dict, bus: str = "auto", realtime: str = "auto") -> dict:
     from swarmctl.launch import Launch, prepare
@@ -196,11 +232,14 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     t_a = form[0] + 2.0 if form else t0
     t_b = land[0] if land else time.time()
     lat, late, old, ticks, span = [], [], [], 0, 0.0
+    csvs = {}
     for i in range(1, n + 1):
         try:
-            c = read_csv(lay.agent_csv(i))
+            csvs[i] = read_csv(lay.agent_csv(i))
         except Exception:
             continue
+    e2e = end_to_end_latency(csvs, 1.0 / rate, t_a, t_b)
+    for c in csvs.values():
         sel = (c["t"] >= t_a) & (c["t"] <= t_b)
         lat.append(c["latency"][sel])
         late.append(c["lateness"][sel])
@@ -227,13 +266,16 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     except Exception:
         pass
     p50, p99 = _percentiles(lat_a * 1e3)
+    e50, e99 = _percentiles(e2e * 1e3)
     j50, j99 = _percentiles(late_a * 1e3)
     mean = lambda xs: float(np.mean(xs)) if xs else float("nan")
     return {
         "n": n, "rate": rate, "h": round(h, 4), "exit": code,
         "startup_alive_s": round(max(alive_t) - t0, 2) if alive_t else None,
         "startup_airborne_s": round(form[0] - t0, 2) if form else None,
-        "latency_ms": (round(p50, 3), round(p99, 3)), "jitter_ms": (round(j50, 3), round(j99, 3)),
+        "latency_ms": (round(p50, 3), round(p99, 3)),
+        "e2e_latency_ms": (round(e50, 3), round(e99, 3)),
+        "jitter_ms": (round(j50, 3), round(j99, 3)),
         "achieved_hz": round(achieved, 2),
         "old_sample_pct": round(100 * float(np.concatenate(old).mean()), 2) if old else None,
         "scheduling": f"SCHED_RR {plan.realtime}" if plan.realtime else "nice",
@@ -254,7 +296,8 @@ def run(args: argparse.Namespace) -> int:
     base = Path(tempfile.mkdtemp(prefix="swarmctl-bench-"))
     results = []
     print("swarm benchmark (shared 2-core host: indicative numbers)", flush=True)
-    print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'jit p50/p99 ms':>15} "
+    print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'e2e p50/p99 ms':>15} "
+          f"{'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
           f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5}  sched",
           flush=True)
@@ -275,6 +318,7 @@ def run(args: argparse.Namespace) -> int:
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
+                  f"{res['e2e_latency_ms'][0]:>7.2f}/{res['e2e_latency_ms'][1]:<7.2f} "
                   f"{res['jitter_ms'][0]:>7.2f}/{res['jitter_ms'][1]:<7.2f} "
                   f"{res['cpu_agent_pct']:>10} {res['rss_agent_mb']:>8} {res['cpu_sim_pct']:>5} "
                   f"{res['cpu_gcs_pct']:>5} {res['states_per_s']:>8} {res['delivered_per_s']:>8} "

@@ -47,7 +47,8 @@ class NeighbourStates:
         self._subscribers: list = []
         self._rings: list[tuple[int, object]] = []  # (j, subscriber) when polled
         self.polls = 0  # wake-ups spent polling (cost accounting)
-        self.expect = 0.001  # s: running average of how long a tick's set takes to complete
+        self.expect = 0.001  # s: how long a tick's set usually takes to complete
+        self.misses = 0.0  # running share of waits whose first look came too early
 
     def offer(self, j: int, payload: object) -> None:
         """Decode one payload that arrived on neighbour j's key; keep it if it is newer."""
@@ -102,9 +103,15 @@ class NeighbourStates:
         those never heard or silent since before `give_up_before` (a stale neighbour holds the
         agent anyway; waiting for it cost ~10 polls a tick while a big swarm takes off).
 
-        Polled mode: the first sleep is the usual time the set took to complete (a running
-        average), later ones grow from min_step to max_step, so a tick costs one or two
-        wake-ups when the neighbours are on time and few more when they are late.
+        Polled mode: the first sleep is the usual time the set takes to complete (`expect`),
+        later ones grow from min_step to max_step, so a tick costs one or two wake-ups when
+        the neighbours are on time and few more when they are late. `expect` grows when the
+        first look misses and shrinks by 10 % when it finds the set complete, as long as under
+        10 % of first looks miss: a first look that always succeeds says nothing about how long
+        the states waited (measured: with a grow-only average they waited ~10 ms of a 20 ms
+        period at 8 agents, published -> setpoint p50 9.7 ms; with this 1.3 ms), while at 100
+        agents the states' arrival varies so much that probing earlier mostly misses (the
+        extra looks overloaded the host).
         """
         self.need_t, self.give_up_before = t_min, give_up_before
         self.complete.clear()
@@ -121,6 +128,7 @@ class NeighbourStates:
         # each wake-up costs ~100 us of CPU in a crowded host's cold caches (measured at 100
         # agents): sleep about the usual completion time at once rather than poll early
         step, later = max(min_step, self.expect), min_step
+        first = True
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -129,8 +137,18 @@ class NeighbourStates:
             self.polls += 1
             self.poll()
             if self.all_fresh(t_min, give_up_before):
-                self.expect += 0.2 * (time.monotonic() - start - self.expect)
+                if first:
+                    self.misses *= 0.95
+                    # complete at the first look, maybe for a while: look a little earlier
+                    # next time, while early looks rarely miss (each miss costs more looks)
+                    if self.misses < 0.1:
+                        self.expect *= 0.9
+                else:
+                    self.expect += 0.2 * (time.monotonic() - start - self.expect)
                 return True
+            if first:
+                self.misses = 0.95 * self.misses + 0.05
+            first = False
             step, later = later, min(max_step, later * 1.5)
 
     def subscribe(self, session, keys: SwarmKeys, polled: bool = False) -> NeighbourStates:

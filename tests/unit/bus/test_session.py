@@ -168,3 +168,50 @@ def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> N
         finally:
             at_b.close()
             at_router.close()
+
+
+
+
+class _Ring:
+    """A stand-in ring subscriber: its state for a tick arrives after `every` empty drains."""
+
+    def __init__(self, nid: int) -> None:
+        self.nid, self.every = nid, 1
+        self.next_tick(0.0)
+
+    def next_tick(self, t: float) -> None:
+        self.t, self.empty, self.given = t, 0, False
+
+    def try_recv(self):
+        if self.given or self.empty < self.every:
+            self.empty += 1
+            return None
+        self.given = True
+        payload = encode(AgentState(self.nid, 1, self.t, (0, 0, 0), (0, 0, 0)))
+        return type("Sample", (), {"payload": payload})()
+
+
+def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
+    from swarmctl.bus.neighbours import NeighbourStates
+
+    ns = NeighbourStates([5])
+    ring = _Ring(5)
+    ns._rings.append((0, ring))
+    ns.expect = 0.004
+
+    def ticks(first: int, last: int) -> None:
+        for tick in range(first, last + 1):
+            ring.next_tick(float(tick))
+            assert ns.wait_fresh(float(tick), 1.0)
+
+    ring.every = 1  # there at the first look after the sleep: look earlier and earlier
+    ticks(1, 10)
+    assert ns.expect == pytest.approx(0.004 * 0.9 ** 10) and ns.misses == 0.0
+    ring.every = 3  # the first look after the sleep misses: the delay grows again
+    before = ns.expect
+    ticks(11, 30)
+    assert ns.expect > before and ns.misses > 0.3
+    ring.every = 1  # first looks succeed again, but misses were frequent: no shrinking yet
+    held = ns.expect
+    ticks(31, 33)
+    assert ns.expect == held
