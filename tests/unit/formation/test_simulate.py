@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from swarmctl.formation.simulate import (
@@ -112,7 +112,10 @@ def test_rk4_agrees_with_expm_on_linear_loops(n, seed, T, t):
     P0 = ref + rng.normal(size=ref.shape)
     times = sample_times(4, dt=0.25)
     exact = simulate_exact(A, P0, times)
-    # a speed limit that is never reached forces the RK4 path on the same linear loop
+    # a speed limit that is never reached forces the RK4 path on the same linear loop (an
+    # ill-conditioned random shape can give an explosive loop that does reach it: hypothesis
+    # found one at 2.6e15 m after 4 s; that is saturation, not integration error)
+    assume(np.max(np.abs(exact.velocities)) < 1e9)
     rk4 = simulate(A, P0, times, Variant(saturate=1e12, step=0.01))
     assert rk4.method == "rk4"
     scale = 1 + np.max(np.abs(exact.positions))
