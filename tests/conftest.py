@@ -6,6 +6,7 @@ import os
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import settings
 
 from tests.helpers import ProcessGroup
 
@@ -13,6 +14,13 @@ from tests.helpers import ProcessGroup
 # one BLAS thread is several times faster on 2 shared cores; MAVLink 2 for pymavlink clients.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MAVLINK20", "1")
+
+# CI is a landing gate: the same hypothesis examples on every run (a counterexample found by
+# chance on a fresh clone would block a landing unrelated to it). Locally the examples vary
+# and hypothesis keeps every failure it finds in .hypothesis/ (two were found that way).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 @pytest.fixture
