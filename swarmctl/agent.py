@@ -336,8 +336,9 @@ class OverloadWatch:
     ticks, more than `limit` of them starting over half a period late means the real-time
     agents together want more CPU than there is, which starves the ordinary processes (GCS,
     launcher, agents still starting). The agent then goes back to ordinary scheduling, for good.
-    Measured: 100 agents x 20 Hz under SCHED_RR, p99 lateness 17 ms of a 50 ms period (well
-    inside); 100 x 50 Hz wants ~2.5 cores of agent ticks alone."""
+    Measured: 100 agents x 20 Hz under SCHED_RR, p99 lateness 17 ms of a 50 ms period (no
+    window came near the limit); 100 x 50 Hz forced on: every agent left within 0.1 s of the
+    first, the mission completed (its ticks would need ~3 cores at the 0.7 ms measured)."""
 
     def __init__(self, window: int, limit: float = 0.1) -> None:
         self.window, self.limit = max(1, window), limit
