@@ -337,8 +337,9 @@ class OverloadWatch:
     agents together want more CPU than there is, which starves the ordinary processes (GCS,
     launcher, agents still starting). The agent then goes back to ordinary scheduling, for good.
     Measured: 100 agents x 20 Hz under SCHED_RR, p99 lateness 17 ms of a 50 ms period (no
-    window came near the limit); 100 x 50 Hz forced on: every agent left within 0.1 s of the
-    first, the mission completed (its ticks would need ~3 cores at the 0.7 ms measured)."""
+    window came near the limit); 100 x 50 Hz forced on: the 39 agents flying then left within
+    0.62 s of the first, later ones on their first tick, the mission completed (its ticks would
+    need ~3 cores at the 0.7 ms measured)."""
 
     def __init__(self, window: int, limit: float = 0.1) -> None:
         self.window, self.limit = max(1, window), limit
