@@ -252,8 +252,9 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
     # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
-    # state itself: one thread wake-up less per state; at 100 x 20 Hz the ticks deciding with
-    # some neighbour's earlier state fell from 2.8 to 0.2 %); the link to the GCS falls back
+    # state itself: one thread wake-up less per state; at 100 x 20 Hz the agents' Zenoh threads
+    # fell from 54 to ~30 % of a core, their main threads rose 103 -> 116 %: ~10 % net); the
+    # link to the GCS falls back to the ordinary transport
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
                      lowlatency=True)
