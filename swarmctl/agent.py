@@ -332,30 +332,44 @@ def lower_priority(nice: int) -> str:
 
 
 class OverloadWatch:
-    """Under real-time scheduling, whether the host keeps up: over each window of `window`
-    ticks, more than `limit` of them starting over half a period late means the real-time
-    agents together want more CPU than there is, which starves the ordinary processes (GCS,
-    launcher, agents still starting). The agent then goes back to ordinary scheduling, for good.
-    Measured: 100 agents x 20 Hz under SCHED_RR, p99 lateness 17 ms of a 50 ms period (no
-    window came near the limit); 100 x 50 Hz forced on: the 39 agents flying then left within
-    0.62 s of the first, later ones on their first tick, the mission completed (its ticks would
-    need ~3 cores at the 0.7 ms measured)."""
+    """Under real-time scheduling, whether the host keeps up: more than `limit` of a window's
+    due ticks (`window` of them, 1 s in flight) missed (the loop started over a period late and
+    skipped them), in `sustain` windows running, means the real-time agents together want more
+    CPU than there is, which starves the ordinary processes (the GCS, the launcher). The agent
+    then goes back to ordinary scheduling, for good, and its neighbours follow.
 
-    def __init__(self, window: int, limit: float = 0.1) -> None:
-        self.window, self.limit = max(1, window), limit
-        self.ticks = self.late = 0
+    Why missed ticks, not late ones: under round-robin scheduling the agents that wake last on
+    each tick are late on every tick, overloaded host or not. Measured at 100 agents x 20 Hz on
+    2 cores (a slow day): single agents had 14 of 20 ticks over half a period late in windows
+    running while the swarm made 19.1 Hz without a watch (2.5 % of ticks missed, mission
+    completed); a watch on late ticks sent the whole swarm back to ordinary scheduling in each
+    of 6 runs (17.1-18.4 Hz, 82-99.9 % of ticks deciding with an earlier state). 100 x 50 Hz
+    (~3 cores of ticks) misses most of its ticks."""
+
+    def __init__(self, window: int, limit: float = 0.25, sustain: int = 2) -> None:
+        self.window, self.limit, self.sustain = max(1, window), limit, max(1, sustain)
+        self.due = self.missed = 0
+        self.bad_windows = 0  # consecutive windows over the limit
 
     def tick(self, late: float, period: float) -> str | None:
-        """Count one tick; returns why to leave real-time scheduling, at most once a window."""
-        self.ticks += 1
-        self.late += late > period / 2
-        if self.ticks < self.window:
+        """Count one loop start `late` s after its tick (over a period late, the loop skips
+        every tick already past); returns why to leave real-time scheduling, at most once a
+        window."""
+        skipped = int(late // period) + 1 if late > period else 0
+        self.due += max(1, skipped)
+        self.missed += skipped
+        if self.due < self.window:
             return None
-        late_ticks, self.ticks, self.late = self.late, 0, 0
-        if late_ticks > self.limit * self.window:
-            return (f"{late_ticks} of the last {self.window} ticks started more than half a "
-                    "period late")
-        return None
+        missed, due, self.due, self.missed = self.missed, self.due, 0, 0
+        if missed <= self.limit * due:
+            self.bad_windows = 0
+            return None
+        self.bad_windows += 1
+        if self.bad_windows < self.sustain:
+            return None
+        return (f"{missed} of the last {due} ticks missed (started over a period late), over "
+                f"{self.limit:.0%} in {self.bad_windows} window"
+                f"{'s' if self.bad_windows > 1 else ''} running")
 
 
 class _Stop(Exception):
@@ -696,6 +710,23 @@ class AgentRuntime:
                 return f"neighbour {slot[0].id} left it: the host is overloaded"
         return None
 
+    def _realtime_from_outside(self) -> bool:
+        """Whether someone else (the launcher, once the whole swarm is airborne) put this
+        process under real-time scheduling since the last look; logs it once."""
+        if self.realtime_on or self.overload_flag:
+            return False
+        try:
+            policy = os.sched_getscheduler(0)
+        except OSError:
+            return False
+        if policy not in (os.SCHED_RR, os.SCHED_FIFO):
+            return False
+        self.realtime_on = True
+        name = "SCHED_RR" if policy == os.SCHED_RR else "SCHED_FIFO"
+        self.log(f"scheduling: {name} priority {os.sched_getparam(0).sched_priority} "
+                 "(set from outside: the launcher, once the whole swarm is airborne)")
+        return True
+
     def _leave_realtime(self, k: int, why: str) -> None:
         """Back to ordinary scheduling, and say so in every state from now on: one agent
         leaving alone would starve under the others (seen: the GCS lost it after 10 s without
@@ -723,7 +754,8 @@ class AgentRuntime:
         self.phase = Phase.FLYING
         self.log(f"flying: period {P:g} s, mode {self.schedule.active.name!r}")
         k = tick_index(time.time(), P)
-        watch = OverloadWatch(round(1.0 / P)) if self.realtime_on else None
+        per_second = max(1, round(1.0 / P))
+        watch = OverloadWatch(per_second) if self.realtime_on else None
         last_stale: tuple[int, ...] = ()
         last_own_stale = False
         while True:
@@ -733,6 +765,8 @@ class AgentRuntime:
                 time.sleep(delay)
             start = time.time()
             late = start - t_k
+            if watch is None and k % per_second == 0 and self._realtime_from_outside():
+                watch = OverloadWatch(per_second)
             if watch is not None:
                 why = watch.tick(late, P) or self._overloaded_neighbour()
                 if why:

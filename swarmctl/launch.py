@@ -235,7 +235,9 @@ def agent_settings(plan: RunPlan, i: int):
         status_period=1.0 / c.status_hz,
         # Processes start one after another on a shared host: big swarms need longer waits.
         neighbour_wait=30.0 + 1.0 * plan.n, takeoff_timeout=60.0 + 1.0 * plan.n,
-        nice=agent_nice(plan.n), realtime=plan.realtime,
+        # the launcher puts the agents under real-time scheduling once all are airborne
+        # (Launcher._agents_realtime); a standalone agent can ask for it from its take-off
+        nice=agent_nice(plan.n), realtime=0,
     )
 
 
@@ -462,7 +464,7 @@ class Launch:
             if self.plan.realtime:  # one level above the agents: every vehicle's telemetry
                 self.scheduling = {
                     "emulator": realtime(self.sup.pids()["sim"], self.plan.realtime + 1),
-                    "agents": f"SCHED_RR priority {self.plan.realtime} from take-off"}
+                    "agents": f"SCHED_RR priority {self.plan.realtime} once all airborne"}
                 self.say(f"scheduling: emulator {self.scheduling['emulator']}, agents "
                          f"{self.scheduling['agents']}, GCS ordinary")
             self.say(f"starting ground station (bus hub {self.plan.hub})")
@@ -491,7 +493,7 @@ class Launch:
                 "state": "stopped", "outcome": outcome, "reason": self.stop_reason,
                 "started": t0, "ended": time.time(), "crashes": self.crashes,
                 "exits": [e.__dict__ for e in self.exits],
-                "pids": self.sup.pids(),
+                "pids": self.sup.pids(), "scheduling": self.scheduling,
             })
         self.say(f"run {outcome}: {self.stop_reason}")
         return 0 if outcome == "completed" and not self.crashes else 1
@@ -571,6 +573,8 @@ class Launch:
                 if s is not None:
                     if not ready and s.get("airborne", 0) >= self.plan.n:
                         ready = True
+                        if self.plan.realtime:
+                            self._agents_realtime()
                     err = s.get("shape_error")
                     self.say(
                         f"  t={time.time() - t_started:5.1f}s  phase {s.get('phase')}  "
@@ -578,6 +582,22 @@ class Launch:
                         f"{s.get('expected')}  airborne {s.get('airborne')}  "
                         f"shape error {'-' if err is None else f'{err:.4f}'}")
             time.sleep(0.05)
+
+    def _agents_realtime(self) -> None:
+        """Every agent under SCHED_RR, now that the whole swarm is airborne. Not earlier:
+        real-time agents in flight take the CPU from the ordinary processes still starting
+        (an interpreter's imports want ~1 s of CPU): at 100 agents x 50 Hz with agents going
+        real-time at their own take-off, the GCS lost an agent still starting (mission
+        aborted) in each of 3 runs, whatever the overload watch's threshold. Each agent sees
+        the change within a second and watches its ticks from then on (agent.OverloadWatch)."""
+        pids = [pid for name, pid in self.sup.pids().items() if name.startswith("agent-")]
+        said = [realtime(pid, self.plan.realtime) for pid in pids]
+        done = sum(x.startswith("SCHED_RR") for x in said)
+        refused = sorted({x for x in said if not x.startswith("SCHED_RR")})
+        self.scheduling["agents"] = (f"SCHED_RR priority {self.plan.realtime} once all "
+                                     f"airborne ({done} of {len(pids)} agents)")
+        self.say(f"launcher: all airborne: agents under SCHED_RR priority {self.plan.realtime} "
+                 f"({done} of {len(pids)}){'; ' + ', '.join(refused) if refused else ''}")
 
     def _mission_outcome(self) -> str:
         """The GCS ended after landing: completed, unless its mission aborted on the way."""

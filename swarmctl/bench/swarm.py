@@ -269,6 +269,11 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     e50, e99 = _percentiles(e2e * 1e3)
     j50, j99 = _percentiles(late_a * 1e3)
     mean = lambda xs: float(np.mean(xs)) if xs else float("nan")
+    scheduling = "nice"
+    if plan.realtime:  # how many agents' overload watch (or a neighbour's) took them out of it
+        left = sum("leaving real-time scheduling" in p.read_text(errors="replace")
+                   for p in lay.agents.glob("agent-*.log"))
+        scheduling = f"SCHED_RR {plan.realtime}" + (f" ({left} left)" if left else "")
     return {
         "n": n, "rate": rate, "h": round(h, 4), "exit": code,
         "startup_alive_s": round(max(alive_t) - t0, 2) if alive_t else None,
@@ -278,7 +283,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "jitter_ms": (round(j50, 3), round(j99, 3)),
         "achieved_hz": round(achieved, 2),
         "old_sample_pct": round(100 * float(np.concatenate(old).mean()), 2) if old else None,
-        "scheduling": f"SCHED_RR {plan.realtime}" if plan.realtime else "nice",
+        "scheduling": scheduling,
         "cpu_agent_pct": round(mean([mean(sampler.cpu[k]) for k in agents]), 1),
         "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
         "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),

@@ -103,16 +103,24 @@ def test_cli_check_and_error_exit(tmp_path, capsys) -> None:
     assert "'dimension' must be 2 or 3" in capsys.readouterr().err
 
 
-def test_overload_watch_leaves_real_time_only_when_a_window_has_too_many_late_ticks() -> None:
+def test_overload_watch_leaves_real_time_only_when_ticks_are_missed_windows_running() -> None:
     from swarmctl.agent import OverloadWatch
 
     P = 0.05
-    w = OverloadWatch(window=20, limit=0.1)
-    # 2 of 20 ticks over half a period late (10 %): keeps up
-    assert [w.tick(0.03 if i < 2 else 0.001, P) for i in range(20)] == [None] * 20
-    # late but under half a period, however often: keeps up
-    assert all(w.tick(0.024, P) is None for _ in range(40))
-    # 3 of 20: overloaded, said once, at the end of the window
-    said = [w.tick(0.03 if i < 3 else 0.001, P) for i in range(20)]
-    assert said[:-1] == [None] * 19
-    assert said[-1] == "3 of the last 20 ticks started more than half a period late"
+    # a start 0.12 s late skips the ticks due at +0, +0.05 and +0.10: 3 due, 3 missed
+    assert OverloadWatch(window=3, limit=0.5, sustain=1).tick(0.12, P) == (
+        "3 of the last 3 ticks missed (started over a period late), over 50% in 1 window running")
+    w = OverloadWatch(window=20, limit=0.25, sustain=2)
+    # late on every tick but never by a whole period (the last to wake under round robin): stays
+    assert all(w.tick(0.049, P) is None for _ in range(100))
+    # one window with 12 of 20 due ticks missed (4 starts 0.12 s late), then good ones: stays
+    bad = [0.12] * 4 + [0.001] * 8
+    assert all(w.tick(x, P) is None for x in bad + [0.001] * 40)
+    # two such windows running: leaves, and says so on the tick that ends the second
+    said = [w.tick(x, P) for x in bad + bad]
+    assert said[:-1] == [None] * (len(said) - 1)
+    assert said[-1] == ("12 of the last 20 ticks missed (started over a period late), over 25% "
+                        "in 2 windows running")
+    # at the limit (5 of 20 missed) is not over it
+    w = OverloadWatch(window=20, limit=0.25, sustain=1)
+    assert [w.tick(x, P) for x in [0.12, 0.07] + [0.001] * 15][-1] is None
