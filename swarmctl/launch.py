@@ -588,7 +588,8 @@ class Launch:
         real-time agents in flight take the CPU from the ordinary processes still starting
         (an interpreter's imports want ~1 s of CPU): at 100 agents x 50 Hz with agents going
         real-time at their own take-off, the GCS lost an agent still starting (mission
-        aborted) in each of 3 runs, whatever the overload watch's threshold. Each agent sees
+        aborted) in both runs with a patient overload watch; deferred to here, it completed
+        and the watch took the agents out of real-time within 3 s. Each agent sees
         the change within a second and watches its ticks from then on (agent.OverloadWatch)."""
         pids = [pid for name, pid in self.sup.pids().items() if name.startswith("agent-")]
         said = [realtime(pid, self.plan.realtime) for pid in pids]
