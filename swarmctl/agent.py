@@ -340,11 +340,12 @@ class OverloadWatch:
 
     Why missed ticks, not late ones: under round-robin scheduling the agents that wake last on
     each tick are late on every tick, overloaded host or not. Measured at 100 agents x 20 Hz on
-    2 cores (a slow day): single agents had 14 of 20 ticks over half a period late in windows
-    running while the swarm made 19.1 Hz without a watch (2.5 % of ticks missed, mission
-    completed); a watch on late ticks sent the whole swarm back to ordinary scheduling in each
-    of 6 runs (17.1-18.4 Hz, 82-99.9 % of ticks deciding with an earlier state). 100 x 50 Hz
-    (~3 cores of ticks) misses most of its ticks."""
+    2 cores (a slow day): single agents had 14 of 20 ticks over half a period late, windows
+    running; with no watch the swarm made 19.1 Hz (2.5 % of ticks missed, mission completed);
+    a watch on late ticks sent the whole swarm back to ordinary scheduling in each of 6 runs
+    (17.1-18.4 Hz, 82-99.9 % of ticks deciding with an earlier state), this one in none of 2
+    (18.95, 19.3 Hz). 100 x 50 Hz (~3 cores of ticks) missed 36-44 of 50 ticks a second: all
+    100 agents left within 3 s, mission completed."""
 
     def __init__(self, window: int, limit: float = 0.25, sustain: int = 2) -> None:
         self.window, self.limit, self.sustain = max(1, window), limit, max(1, sustain)
