@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -151,23 +152,34 @@ def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> N
     assert BusConfig.from_dict(BusConfig(**fast).to_dict()) == BusConfig(**fast)
     with pytest.raises(BusError, match=r"bus.lowlatency must be true or false, got 'yes'"):
         BusConfig.from_dict({"lowlatency": "yes"})
+    # the field reaches Zenoh's config (it once did not: the transport stayed ordinary)
+    setting = lambda cfg, key: json.loads(cfg.zenoh_config().get_json(key))
+    assert setting(BusConfig(**fast), "transport/unicast/lowlatency") is True
+    assert setting(BusConfig(**fast), "transport/unicast/qos/enabled") is False
+    assert setting(BusConfig(mode="peer"), "transport/unicast/lowlatency") is False
     with open_session(BusConfig(mode="router", listen=(router_ep,))) as router, \
             open_session(BusConfig(listen=(peer_ep,), connect=(router_ep,), **fast)) as a, \
             open_session(BusConfig(listen=(), connect=(router_ep, peer_ep), **fast)) as b:
         at_b = subscribe_neighbours(b, keys, [1], polled=True)
         at_router = subscribe_neighbours(router, keys, [1], polled=True)
+        at_a = subscribe_neighbours(a, keys, [2], polled=True)  # the other way: router -> peer
         try:
             deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and not (at_b.slots[0] and at_router.slots[0]):
+            while time.monotonic() < deadline and not (
+                    at_b.slots[0] and at_router.slots[0] and at_a.slots[0]):
                 a.put(keys.state(1), encode(AgentState(1, 1, time.time(), (1, 2, 3), (0, 0, 0))))
+                router.put(keys.state(2), encode(AgentState(2, 1, time.time(), (4, 5, 6),
+                                                            (0, 0, 0))))
                 time.sleep(0.05)
-                at_b.poll()
-                at_router.poll()
+                for ns in (at_a, at_b, at_router):
+                    ns.poll()
             assert at_b.slots[0] is not None and at_router.slots[0] is not None
+            assert at_a.slots[0] is not None
             assert at_b.slots[0][0].position == (1.0, 2.0, 3.0)
+            assert at_a.slots[0][0].position == (4.0, 5.0, 6.0)
         finally:
-            at_b.close()
-            at_router.close()
+            for ns in (at_a, at_b, at_router):
+                ns.close()
 
 
 
@@ -215,3 +227,12 @@ def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
     held = ns.expect
     ticks(31, 33)
     assert ns.expect == held
+
+
+def test_sessions_do_not_wait_for_multicast_scouting() -> None:
+    # scouting is off and endpoints are explicit: Zenoh's scouting delay (500 ms per open of a
+    # peer, measured) would only wait for answers that never come
+    for mode in ("peer", "router"):
+        conf = BusConfig(mode=mode).zenoh_config()
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(conf.get_json("scouting/delay")) == 0
