@@ -133,9 +133,6 @@ class BusConfig:
         conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen_endpoints)))
         conf.insert_json5("scouting/multicast/enabled", "false")
-        # zenoh.open of a peer otherwise waits a scouting delay (500 ms measured) for multicast
-        # answers that never come here: endpoints are explicit; open took 2 ms with it at 0
-        conf.insert_json5("scouting/delay", "0")
         if self.mode != "client":
             conf.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
         if self.lowlatency:

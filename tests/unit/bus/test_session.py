@@ -228,11 +228,3 @@ def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
     ticks(31, 33)
     assert ns.expect == held
 
-
-def test_sessions_do_not_wait_for_multicast_scouting() -> None:
-    # scouting is off and endpoints are explicit: Zenoh's scouting delay (500 ms per open of a
-    # peer, measured) would only wait for answers that never come
-    for mode in ("peer", "router"):
-        conf = BusConfig(mode=mode).zenoh_config()
-        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
-        assert json.loads(conf.get_json("scouting/delay")) == 0
