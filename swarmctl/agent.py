@@ -343,8 +343,8 @@ class OverloadWatch:
     2 cores (a slow day): single agents had 14 of 20 ticks over half a period late, windows
     running; with no watch the swarm made 19.1 Hz (2.5 % of ticks missed, mission completed);
     a watch on late ticks sent the whole swarm back to ordinary scheduling in each of 6 runs
-    (17.1-18.4 Hz, 82-99.9 % of ticks deciding with an earlier state), this one in none of 2
-    (18.95, 19.3 Hz). 100 x 50 Hz (~3 cores of ticks) missed 36-44 of 50 ticks a second: all
+    (17.1-18.4 Hz, 82-99.9 % of ticks deciding with an earlier state), this one in none of 5
+    (18.9-19.3 Hz). 100 x 50 Hz (~3 cores of ticks) missed 36-44 of 50 ticks a second: all
     100 agents left within 3 s, mission completed."""
 
     def __init__(self, window: int, limit: float = 0.25, sustain: int = 2) -> None:
