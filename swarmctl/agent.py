@@ -444,7 +444,9 @@ class AgentRuntime:
         # bounded (an hour at 50 Hz): the exit summary's percentiles, without unbounded growth
         self.latencies: deque[float] = deque(maxlen=180_000)
         self.lateness: deque[float] = deque(maxlen=180_000)
-        self.realtime_on = False  # SCHED_RR in effect (settings.realtime, until overloaded)
+        # SCHED_RR in effect (settings.realtime from take-off, or set by the launcher once all
+        # are airborne), until overloaded
+        self.realtime_on = False
         self.overload_flag = StateFlags(0)  # OVERLOADED once it left real-time scheduling
         self.stale_now: tuple[int, ...] = ()
         self.flags = 0

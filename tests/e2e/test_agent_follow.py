@@ -8,6 +8,7 @@ cleanly (exit 0, session closed, logs flushed).
 
 from __future__ import annotations
 
+import re
 import signal
 import threading
 import time
@@ -18,6 +19,7 @@ import pytest
 from swarmctl.bus.codec import AgentState, Command, ModeCommand, decode_state, decode_status, encode
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.presence import declare_alive
+from swarmctl.supervise import realtime_refusal
 from tests.e2e.test_agent_support import (
     SQUARE,
     SQUARE_EDGES,
@@ -92,8 +94,11 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
                                            lambda s: statuses.append(decode_status(s.payload)))]
     fakes = FakeNeighbours(hub, keys)
     try:
+        # standalone, the agent asks for real-time scheduling itself (the launcher does it for
+        # a swarm once all are airborne), where the host allows it
+        rt = 1 if realtime_refusal() is None else 0
         settings = settings_for(row, ready["vehicles"][0]["url"], hub, tmp_path, altitude=2.0,
-                                stale_after=0.4)
+                                stale_after=0.4, realtime=rt)
         agent = start_agent(processes, settings, tmp_path)
         assert queried.wait(20), "the agent never asked for the current mode"
         wait_for(lambda: statuses and statuses[-1].mode_seq == 7, 20, "mode seq 7 active")
@@ -130,6 +135,8 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
         log = (tmp_path / "agent-1.log").read_text()
         assert "current mode from the GCS: 'translate' seq 7" in log
         assert "stop requested (signal)" in log and "exit: phase STOPPED" in log
+        if rt:
+            assert re.search(r"scheduling: SCHED_RR priority 1 \(\d+ thread\(s\)\)", log), log
 
         # restarted over its flying vehicle, the agent takes over instead of taking off
         statuses.clear()
