@@ -21,6 +21,7 @@ TRUTH_HEADER = ["time_unix", "time_s", "sysid", "east", "north", "up", "v_east",
                 "yaw_deg", "armed", "mode", "landed_state", "alive"]
 SETPOINT_HEADER = ["time_unix", "time_s", "sysid", "type_mask", "frame", "x", "y", "z", "vx", "vy",
                    "vz", "yaw", "yaw_rate", "applied", "detail"]
+SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "yaw", "yaw_rate")
 EVENT_HEADER = ["time_unix", "time_s", "sysid", "event", "detail"]
 
 
@@ -45,6 +46,7 @@ class Records:
         self.start_mono = start_mono
         self.run_dir = run_dir
         self.tlogs: dict[int, object] = {}
+        self._setpoints: list[tuple] = []
 
     def _stamp(self) -> tuple[str, str]:
         t = time.monotonic() - self.start_mono
@@ -65,12 +67,21 @@ class Records:
             for k in range(len(ids))))
 
     def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
-        unix, rel = self._stamp()
-        fields = ("x", "y", "z", "vx", "vy", "vz", "yaw", "yaw_rate")
-        values = [f"{getattr(msg, k, float('nan')):.4g}" for k in fields]
-        self._writers["setpoints"].writerow(
-            (unix, rel, sysid, getattr(msg, "type_mask", ""), getattr(msg, "coordinate_frame", ""),
-             *values, int(applied), detail))
+        """Kept as numbers, formatted at flush(): one at a time, the formatting cost ~14 % of
+        the emulator's CPU with 100 vehicles' setpoints at 20 Hz (cold caches between them)."""
+        nan = float("nan")
+        self._setpoints.append((
+            time.monotonic() - self.start_mono, sysid, getattr(msg, "type_mask", ""),
+            getattr(msg, "coordinate_frame", ""),
+            *(getattr(msg, k, nan) for k in SETPOINT_FIELDS), int(applied), detail))
+
+    def _write_setpoints(self) -> None:
+        rows, self._setpoints = self._setpoints, []
+        base = self.start_unix
+        self._writers["setpoints"].writerows(
+            (f"{base + t:.3f}", f"{t:.3f}", sysid, mask, frame, *(f"{v:.4g}" for v in values),
+             applied, detail)
+            for t, sysid, mask, frame, *values, applied, detail in rows)
 
     def event(self, sysid: int, event: str, detail: str) -> None:
         unix, rel = self._stamp()
@@ -82,9 +93,11 @@ class Records:
         return self.tlogs[sysid]
 
     def flush(self) -> None:
+        self._write_setpoints()
         for f in (*self._files.values(), *self.tlogs.values()):
             f.flush()
 
     def close(self) -> None:
+        self._write_setpoints()
         for f in (*self._files.values(), *self.tlogs.values()):
             f.close()

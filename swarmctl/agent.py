@@ -393,6 +393,38 @@ class EventLog:
         self._file.close()
 
 
+class TickLog:
+    """agent-<id>.csv: one row per flown tick (columns CSV_FIXED, then age_<j> per neighbour).
+
+    Rows are kept as numbers and written in batches (``flush``, at every status and on close):
+    formatting a row right after each tick's wake-up cost ~40 us of the ~650 us of CPU a tick
+    took in a 100-agent swarm, where every wake-up starts with cold caches; in a batch it is
+    warm. Readers see each row within one status period, and a stop loses none (``close``).
+    """
+
+    def __init__(self, path: Path, neighbour_ids: tuple[int, ...]) -> None:
+        self._file = path.open("w", buffering=1 << 16)
+        self._file.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in neighbour_ids)) + "\n")
+        self._rows: list[tuple] = []
+        # one tuple a tick: (t, k, own, v_cmd, mode seq, hold, speed clip, fence clip,
+        # latency, lateness, published, sent, ages)
+        self.add = self._rows.append
+
+    def flush(self) -> None:
+        rows, self._rows[:] = self._rows[:], []
+        self._file.write("".join(
+            f"{t:.3f},{k},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
+            f"{seq},{hold:d},{sc:d},{fc:d},{lat:.6f},{late:.6f},{pub:.6f},{sent:.6f},"
+            + ",".join("" if a is None else f"{a:.4f}" for a in ages) + "\n"
+            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages in rows))
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
 def _percentile(values, q: float) -> float | None:
     if not values:
         return None
@@ -750,10 +782,8 @@ class AgentRuntime:
         slots = ns.slots
         fresh_margin = P / 2
         pose_every = max(1, round(s.pose_period / P))
-        csv_path = self.run_dir / f"agent-{s.id}.csv"
-        csv = csv_path.open("w", buffering=1 << 16)
-        self._closers.insert(0, csv.close)
-        csv.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in ns.ids)) + "\n")
+        ticks = TickLog(self.run_dir / f"agent-{s.id}.csv", ns.ids)
+        self._closers.insert(0, ticks.close)
         self.phase = Phase.FLYING
         self.log(f"flying: period {P:g} s, mode {self.schedule.active.name!r}")
         k = tick_index(time.time(), P)
@@ -848,14 +878,12 @@ class AgentRuntime:
                 self.latency_window = max(self.latency_window, latency)
                 self.latencies.append(latency)
             self.lateness.append(late)
-            ages = ",".join("" if t is None else f"{now - t:.4f}" for t in sample_times)
-            csv.write(f"{t_k:.3f},{k},{own[0]:.4f},{own[1]:.4f},{own[2]:.4f},{out.v[0]:.4f},"
-                      f"{out.v[1]:.4f},{out.v[2]:.4f},{mode.seq},{int(hold)},"
-                      f"{int(out.speed_clipped)},{int(out.fence_clipped)},{latency:.6f},"
-                      f"{late:.6f},{published:.6f},{sent_wall:.6f},{ages}\n")
+            ticks.add((t_k, k, own, out.v, mode.seq, hold, out.speed_clipped, out.fence_clipped,
+                       latency, late, published, sent_wall,
+                       [None if t is None else now - t for t in sample_times]))
             if time.monotonic() >= self._next_status:
                 self._status()
-                csv.flush()  # readers (GCS, tests) see rows within one status period
+                ticks.flush()  # readers (GCS, tests) see rows within one status period
             k += 1
 
     # ---------------------------------------------------------------- lifecycle

@@ -177,3 +177,49 @@ def test_garbage_on_the_link_is_counted_not_fatal() -> None:
             assert math.isfinite(v.heartbeat_age())
         finally:
             v.close()
+
+
+def _position_frame(sender, lat_e7: int, version: int = 2) -> bytes:
+    msg = sender.global_position_int_encode(0, lat_e7, 85455000, 500000, 0, 0, 0, 0, 0)
+    return bytes(msg.pack(sender, force_mavlink1=version == 1))
+
+
+def _poll_datagrams(datagrams: list[bytes]) -> Vehicle:
+    port = free_udp_port()
+    v = _vehicle(port)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for d in datagrams:
+            tx.sendto(d, ("127.0.0.1", port))
+    v.wait_until(lambda: v.transport.received >= len(datagrams), 2, "the datagrams")
+    return v
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_whole_frame_datagrams_and_packed_datagrams_both_apply(version: int) -> None:
+    sender = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    one = _position_frame(sender, 473977000, version)
+    packed = _position_frame(sender, 473978000, version) + _position_frame(sender, 473979000,
+                                                                           version)
+    v = _poll_datagrams([one])
+    try:
+        first = v.position
+        assert first is not None and v.bad == 0
+    finally:
+        v.close()
+    v = _poll_datagrams([one, packed])  # a packed datagram (ArduPilot does it): both frames
+    try:
+        assert v.bad == 0 and v.position is not None
+        assert v.position[1] > first[1] + 15  # the second packed frame won (22 m north)
+    finally:
+        v.close()
+
+
+def test_a_whole_frame_with_a_bad_crc_is_counted_and_not_applied() -> None:
+    sender = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = bytearray(_position_frame(sender, 473977000))
+    frame[-1] ^= 0xFF
+    v = _poll_datagrams([bytes(frame)])
+    try:
+        assert v.bad == 1 and v.position is None
+    finally:
+        v.close()
