@@ -304,6 +304,10 @@ def load_settings(path: str | os.PathLike, **overrides: Any) -> AgentSettings:
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
              "speed_clip", "fence_clip", "latency", "lateness", "published", "sent")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
+# the control loop's flags as plain ints: an IntFlag | or & costs ~1.5-1.9 us (warm), ~10 a tick
+AIRBORNE, HOLD, STALE, SPEED_CLIPPED, FENCE_CLIPPED, OVERLOADED = (
+    int(StateFlags.AIRBORNE), int(StateFlags.HOLD), int(StateFlags.STALE),
+    int(StateFlags.SPEED_CLIPPED), int(StateFlags.FENCE_CLIPPED), int(StateFlags.OVERLOADED))
 
 
 def process_age() -> float | None:
@@ -479,7 +483,7 @@ class AgentRuntime:
         # SCHED_RR in effect (settings.realtime from take-off, or set by the launcher once all
         # are airborne), until overloaded
         self.realtime_on = False
-        self.overload_flag = StateFlags(0)  # OVERLOADED once it left real-time scheduling
+        self.overload_flag = 0  # OVERLOADED once it left real-time scheduling
         self.stale_now: tuple[int, ...] = ()
         self.flags = 0
         self.vehicle = None
@@ -741,7 +745,7 @@ class AgentRuntime:
     # ---------------------------------------------------------------- real-time scheduling
     def _overloaded_neighbour(self) -> str | None:
         for slot in self.neighbours.slots:
-            if slot is not None and slot[0].flags & StateFlags.OVERLOADED:
+            if slot is not None and slot[0].flags & OVERLOADED:
                 return f"neighbour {slot[0].id} left it: the host is overloaded"
         return None
 
@@ -767,7 +771,7 @@ class AgentRuntime:
         leaving alone would starve under the others (seen: the GCS lost it after 10 s without
         a status), so its neighbours follow, and theirs, across the formation graph."""
         self.realtime_on = False
-        self.overload_flag = StateFlags.OVERLOADED
+        self.overload_flag = OVERLOADED
         self.log(f"tick {k}: leaving real-time scheduling ({why}): "
                  f"{realtime(os.getpid(), 0)}, nice {self.s.nice}")
 
@@ -860,19 +864,19 @@ class AgentRuntime:
             self.ticks += 1
             self.speed_clips += out.speed_clipped
             self.fence_clips += out.fence_clipped
-            flags = StateFlags.AIRBORNE | self.overload_flag
+            flags = AIRBORNE | self.overload_flag
             if hold:
-                flags |= StateFlags.HOLD
+                flags |= HOLD
                 self.phase = Phase.HOLD
             else:
                 self.phase = Phase.FLYING
             if stale:
-                flags |= StateFlags.STALE
+                flags |= STALE
             if out.speed_clipped:
-                flags |= StateFlags.SPEED_CLIPPED
+                flags |= SPEED_CLIPPED
             if out.fence_clipped:
-                flags |= StateFlags.FENCE_CLIPPED
-            self.flags = int(flags)
+                flags |= FENCE_CLIPPED
+            self.flags = flags
             if latency == latency:  # not NaN
                 self.latency_last = latency
                 self.latency_window = max(self.latency_window, latency)
