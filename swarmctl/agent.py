@@ -52,7 +52,7 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
 from swarmctl.link.frames import Origin
-from swarmctl.supervise import realtime, renice
+from swarmctl.supervise import realtime, renice, thread_ids
 
 SCHEMA = "swarmctl.agent/1"
 
@@ -375,6 +375,29 @@ class OverloadWatch:
         return (f"{missed} of the last {due} ticks missed (started over a period late), over "
                 f"{self.limit:.0%} in {self.bad_windows} window"
                 f"{'s' if self.bad_windows > 1 else ''} running")
+
+
+class PublishFirst:
+    """Two real-time levels for one tick, under the launcher's SCHED_RR priority p: the main
+    thread reads its telemetry and publishes its state at p + 1 (as do its Zenoh threads,
+    which deliver the neighbours' states), then waits for the neighbours, commands and sends
+    its setpoint at p. All agents wake on the same tick, so on a crowded host every agent
+    publishes before any computes: when one polls, its neighbours' states are in (one wake-up
+    a tick, not a poll per late neighbour) and the setpoint follows at once. Two syscalls a
+    tick (sched_setparam, ~1 us each)."""
+
+    def __init__(self, priority: int) -> None:
+        self.low, self.high = os.sched_param(priority), os.sched_param(priority + 1)
+        main = threading.get_native_id()
+        for tid in thread_ids(os.getpid()):
+            if tid != main:
+                os.sched_setscheduler(tid, os.SCHED_RR, self.high)
+
+    def publishing(self) -> None:
+        os.sched_setparam(0, self.high)
+
+    def computing(self) -> None:
+        os.sched_setparam(0, self.low)
 
 
 class _Stop(Exception):
@@ -766,6 +789,16 @@ class AgentRuntime:
                  "(set from outside: the launcher, once the whole swarm is airborne)")
         return True
 
+    def _publish_first(self) -> PublishFirst | None:
+        try:
+            first = PublishFirst(os.sched_getparam(0).sched_priority)
+        except OSError as exc:
+            self.log(f"publish-first levels refused ({exc.strerror}): one real-time level")
+            return None
+        self.log(f"publish-first: state out at priority {first.high.sched_priority}, "
+                 f"command at {first.low.sched_priority}")
+        return first
+
     def _leave_realtime(self, k: int, why: str) -> None:
         """Back to ordinary scheduling, and say so in every state from now on: one agent
         leaving alone would starve under the others (seen: the GCS lost it after 10 s without
@@ -793,6 +826,7 @@ class AgentRuntime:
         k = tick_index(time.time(), P)
         per_second = max(1, round(1.0 / P))
         watch = OverloadWatch(per_second) if self.realtime_on else None
+        first = self._publish_first() if self.realtime_on else None
         last_stale: tuple[int, ...] = ()
         last_own_stale = False
         while True:
@@ -804,10 +838,11 @@ class AgentRuntime:
             late = start - t_k
             if watch is None and k % per_second == 0 and self._realtime_from_outside():
                 watch = OverloadWatch(per_second)
+                first = self._publish_first()
             if watch is not None:
                 why = watch.tick(late, P) or self._overloaded_neighbour()
                 if why:
-                    watch = None
+                    watch = first = None
                     self._leave_realtime(k, why)
             if late > P:  # missed whole ticks (machine busy): skip to the next one, count it
                 self.overruns += 1
@@ -822,6 +857,8 @@ class AgentRuntime:
             own = v.position
             self._publish_state(t_k, pose=k % pose_every == 0)
             published = time.time() - t_k
+            if first is not None:
+                first.computing()
             # wait (bounded: half a period) until every neighbour's state for this tick is in
             ns.wait_fresh(t_k - fresh_margin, t_k + fresh_margin - time.time(),
                           give_up_before=t_k - s.stale_after)
@@ -888,6 +925,8 @@ class AgentRuntime:
             if time.monotonic() >= self._next_status:
                 self._status()
                 ticks.flush()  # readers (GCS, tests) see rows within one status period
+            if first is not None:
+                first.publishing()  # the next tick starts at the higher level
             k += 1
 
     # ---------------------------------------------------------------- lifecycle

@@ -461,9 +461,9 @@ class Launch:
             self.say(f"starting emulator ({self.plan.n} vehicles)")
             self.sup.start("sim", self.sim_args())
             self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
-            if self.plan.realtime:  # one level above the agents: every vehicle's telemetry
+            if self.plan.realtime:  # above both agent levels (agent.PublishFirst): all telemetry
                 self.scheduling = {
-                    "emulator": realtime(self.sup.pids()["sim"], self.plan.realtime + 1),
+                    "emulator": realtime(self.sup.pids()["sim"], self.plan.realtime + 2),
                     "agents": f"SCHED_RR priority {self.plan.realtime} once all airborne"}
                 self.say(f"scheduling: emulator {self.scheduling['emulator']}, agents "
                          f"{self.scheduling['agents']}, GCS ordinary")

@@ -135,7 +135,7 @@ class Supervisor:
         return self.poll()
 
 
-def _threads(pid: int) -> list[int]:
+def thread_ids(pid: int) -> list[int]:
     """Thread ids of process `pid` (scheduling settings are per thread on Linux)."""
     try:
         return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
@@ -154,7 +154,7 @@ def renice(pid: int, nice: int, group: bool = False) -> str:
     the emulator's one (seen: the emulator starved for 20 s, MAVLink ACKs timed out).
     """
     done = []
-    tids = _threads(pid)
+    tids = thread_ids(pid)
     try:
         for tid in tids:
             now = os.getpriority(os.PRIO_PROCESS, tid)
@@ -190,7 +190,7 @@ def realtime(pid: int, priority: int) -> str:
     why agents watch their own ticks (agent.OverloadWatch). `priority` 0 puts the threads back
     under ordinary scheduling (their niceness is kept).
     """
-    tids = _threads(pid)
+    tids = thread_ids(pid)
     policy = os.SCHED_RR if priority else os.SCHED_OTHER  # 0: back to ordinary (nice kept)
     done, refused = 0, ""
     for tid in tids:
