@@ -313,7 +313,7 @@ def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
         return 1
     if choice == "on":
         raise LaunchError(f"--realtime on: this host refuses real-time scheduling ({refusal}); "
-                          "it needs root, CAP_SYS_NICE or `ulimit -r` >= 2; or use "
+                          "it needs root, CAP_SYS_NICE or `ulimit -r` >= 3; or use "
                           "--realtime auto (falls back to nice levels)")
     return 0
 

@@ -211,11 +211,11 @@ def realtime(pid: int, priority: int) -> str:
 def realtime_refusal() -> str | None:
     """Why this process may not use real-time scheduling, or None if it may (probed on the
     calling thread, which is put back at once). Needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO
-    of at least 2 (`ulimit -r`)."""
+    of at least 3 (`ulimit -r`: the emulator runs two levels above the agents)."""
     try:
         before = os.sched_getscheduler(0)
         param = os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(2))
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(3))
         os.sched_setscheduler(0, before, param)
         return None
     except (OSError, AttributeError) as exc:  # AttributeError: not Linux

@@ -1,7 +1,8 @@
 """End-to-end: `--realtime on` (what big swarms get by default): the emulator runs under
-SCHED_RR one level above the agents, the launcher puts every agent's threads under SCHED_RR
-once the whole swarm is airborne, each agent notices and says so, the run completes and the run
-directory says which scheduling was used."""
+SCHED_RR two levels above the agents, the launcher puts every agent's threads under SCHED_RR
+once the whole swarm is airborne, each agent notices, says so and takes up its publish-first
+levels (agent.PublishFirst), the run completes and the run directory says which scheduling
+was used."""
 
 from __future__ import annotations
 
@@ -36,11 +37,12 @@ def test_realtime_on_flies_under_round_robin_and_records_it(tmp_path):
     lay = RunLayout(run_dir)
     info = json.loads(lay.run_json.read_text())
     assert info["outcome"] == "completed"
-    assert info["scheduling"]["emulator"].startswith("SCHED_RR priority 2 (")
+    assert info["scheduling"]["emulator"].startswith("SCHED_RR priority 3 (")
     assert info["scheduling"]["agents"] == "SCHED_RR priority 1 once all airborne (8 of 8 agents)"
     for i in range(1, 9):
         # the launcher does it, not the agent at its own take-off (that starved agents starting)
         assert json.loads(lay.agent_settings(i).read_text())["realtime"] == 0
         log = (lay.agents / f"agent-{i}.log").read_text()
         assert "scheduling: SCHED_RR priority 1 (set from outside" in log, log[-800:]
+        assert "publish-first: state out at priority 2, command at 1" in log, log[-800:]
         assert "leaving real-time" not in log, log[-800:]

@@ -124,3 +124,40 @@ def test_overload_watch_leaves_real_time_only_when_ticks_are_missed_windows_runn
     # at the limit (5 of 20 missed) is not over it
     w = OverloadWatch(window=20, limit=0.25, sustain=1)
     assert [w.tick(x, P) for x in [0.12, 0.07] + [0.001] * 15][-1] is None
+
+
+def test_publish_first_puts_the_other_threads_above_and_toggles_the_main_thread() -> None:
+    import os
+    import threading
+
+    from swarmctl.agent import PublishFirst
+    from swarmctl.supervise import realtime_refusal
+
+    if realtime_refusal() is not None:
+        pytest.skip("this host refuses real-time scheduling")
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    stop, ready = threading.Event(), threading.Event()
+    tids: list[int] = []
+
+    def helper() -> None:  # stands for Zenoh's receive thread
+        tids.append(threading.get_native_id())
+        ready.set()
+        stop.wait(5)
+
+    th = threading.Thread(target=helper)
+    th.start()
+    ready.wait(5)
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))  # what the launcher does
+        first = PublishFirst(os.sched_getparam(0).sched_priority)
+        assert os.sched_getparam(tids[0]).sched_priority == 2
+        assert os.sched_getscheduler(tids[0]) == os.SCHED_RR
+        assert os.sched_getparam(0).sched_priority == 1  # unchanged until the tick says so
+        first.publishing()
+        assert os.sched_getparam(0).sched_priority == 2
+        first.computing()
+        assert os.sched_getparam(0).sched_priority == 1
+    finally:
+        stop.set()
+        th.join()
+        os.sched_setscheduler(0, *before)

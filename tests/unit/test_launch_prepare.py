@@ -129,7 +129,7 @@ def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
     monkeypatch.setattr(launch, "realtime_refusal", lambda: "Operation not permitted")
     assert launch.agent_realtime("auto", 100) == 0  # falls back to the nice levels
     with pytest.raises(launch.LaunchError, match=r"refuses real-time scheduling \(Operation not "
-                       r"permitted\); it needs root, CAP_SYS_NICE or `ulimit -r` >= 2"):
+                       r"permitted\); it needs root, CAP_SYS_NICE or `ulimit -r` >= 3"):
         launch.agent_realtime("on", 100)
     with pytest.raises(launch.LaunchError, match="--realtime 'yes': expected auto, on or off"):
         launch.agent_realtime("yes", 8)
