@@ -382,9 +382,10 @@ class PublishFirst:
     thread reads its telemetry and publishes its state at p + 1 (as do its Zenoh threads,
     which deliver the neighbours' states), then waits for the neighbours, commands and sends
     its setpoint at p. All agents wake on the same tick, so on a crowded host every agent
-    publishes before any computes: when one polls, its neighbours' states are in (one wake-up
-    a tick, not a poll per late neighbour) and the setpoint follows at once. Two syscalls a
-    tick (sched_setparam, ~1 us each)."""
+    publishes before any computes: when one polls, its neighbours' states are in and the
+    setpoint follows at once (100 x 20 Hz: loop latency p99 47.6 -> 0.34-4.90 ms, 1.4 wake-ups
+    of the main thread a tick instead of 1.7). Two syscalls a tick (sched_setparam, 1.0 us
+    each, measured)."""
 
     def __init__(self, priority: int) -> None:
         self.low, self.high = os.sched_param(priority), os.sched_param(priority + 1)
@@ -424,9 +425,10 @@ class TickLog:
     """agent-<id>.csv: one row per flown tick (columns CSV_FIXED, then age_<j> per neighbour).
 
     Rows are kept as numbers and written in batches (``flush``, at every status and on close):
-    formatting a row right after each tick's wake-up cost ~40 us of the ~650 us of CPU a tick
-    took in a 100-agent swarm, where every wake-up starts with cold caches; in a batch it is
-    warm. Readers see each row within one status period, and a stop loses none (``close``).
+    in a 100-agent swarm every wake-up starts with cold caches, and formatting the row each
+    tick was most of the 86-98 us that CSV and status took of a tick's ~650 us of CPU
+    (thread-CPU probes, session 4); in a batch the code is warm. Readers see each row within
+    one status period, and a stop loses none (``close``).
     """
 
     def __init__(self, path: Path, neighbour_ids: tuple[int, ...]) -> None:

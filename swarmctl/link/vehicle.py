@@ -22,6 +22,7 @@ PX4_OFFBOARD = 6 << 16  # custom_mode = main << 16 | sub << 24, OFFBOARD main mo
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
 ON_GROUND = mav.MAV_LANDED_STATE_ON_GROUND
 
+
 def _one_frame(data: bytes) -> bool:
     """Whether a datagram holds exactly one whole MAVLink frame (2: header 10, payload, CRC 2,
     signature 13 when flagged; 1: header 6, payload, CRC 2)."""
@@ -84,7 +85,7 @@ class Vehicle:
             try:
                 if _one_frame(data) and self.mav.buf_len() == 0:
                     # the usual datagram (one whole frame): pymavlink's decode() without its
-                    # byte-wise parser state machine, ~35 % less CPU a message (measured)
+                    # byte-wise parser: 12.2 us a message instead of 18.6 (warm, measured)
                     msgs = (self.mav.decode(bytearray(data)),)
                 else:
                     msgs = self.mav.parse_buffer(data) or ()
