@@ -440,7 +440,8 @@ class TickLog:
         self.add = self._rows.append
 
     def flush(self) -> None:
-        rows, self._rows[:] = self._rows[:], []
+        rows = self._rows[:]
+        self._rows.clear()  # in place: `add` is this list's append
         self._file.write("".join(
             f"{t:.3f},{k},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
             f"{seq},{hold:d},{sc:d},{fc:d},{lat:.6f},{late:.6f},{pub:.6f},{sent:.6f},"
