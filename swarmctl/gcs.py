@@ -42,8 +42,9 @@ from swarmctl.bus.codec import (
     decode_status,
     encode,
 )
+from swarmctl.bus.config import BusConfig
 from swarmctl.bus.keys import SwarmKeys
-from swarmctl.bus.session import BusConfig, open_session
+from swarmctl.bus.session import open_bus
 from swarmctl.config.swarm import Mission, SwarmConfig
 from swarmctl.errors import SwarmctlError
 from swarmctl.mission import FLY, HOLD, LAND, MissionRunner, Observation, Transition
@@ -131,14 +132,14 @@ class GroundStation:
         self.mode_field = Field(FORM, zero, self.mode.t)
         self.phase_kappa: float | None = None
         self.last_publish = 0.0
-        self.session = None
+        self.bus = None
         self.final_reason = ""
         self.manual = False  # an operator took over: the mission no longer advances
         self.landing = False
         self.landed = 0
         self.last_obs: Observation | None = None
         # Bus traffic the GCS saw, by message kind (states are also sampled into states.csv).
-        self._rings: list = []  # (ring subscriber, handler), drained each period
+        self._rings: list = []  # (Ring, handler), drained each period
         self.traffic = {"state": 0, "status": 0, "request": 0, "mode_query": 0, "alive": 0}
 
     # ------------------------------------------------------------------ mode changes
@@ -162,29 +163,30 @@ class GroundStation:
             return self.mode
 
     def _publish_mode(self) -> None:
-        if self.session is not None:
-            self.session.put(self.keys.mode, encode(self.mode))
+        if self.bus is not None:
+            self.bus.put(self.keys.mode, encode(self.mode))
         self.last_publish = time.monotonic()
 
     # ------------------------------------------------------------------ bus callbacks
-    def _on_state(self, sample) -> None:
+    def on_state(self, key: str, payload: bytes) -> None:
+        """A pose (an agent's state, low rate) arrived on `key`."""
         self.traffic["state"] += 1
         try:
-            s = decode_state(sample.payload)
+            s = decode_state(payload)
         except DecodeError as exc:
             self.drops.drop(str(exc))
             return
         view = self.agents.get(s.id)
-        if view is None or self.keys.agent_of(str(sample.key_expr)) != s.id:
-            self.drops.drop(f"state of agent {s.id} on key {sample.key_expr}")
+        if view is None or self.keys.agent_of(key) != s.id:
+            self.drops.drop(f"state of agent {s.id} on key {key}")
             return
         if view.state is None or s.t >= view.state.t:
             view.state, view.state_rx = s, time.time()
 
-    def _on_status(self, sample) -> None:
+    def on_status(self, key: str, payload: bytes) -> None:
         self.traffic["status"] += 1
         try:
-            s = decode_status(sample.payload)
+            s = decode_status(payload)
         except DecodeError as exc:
             self.drops.drop(str(exc))
             return
@@ -195,36 +197,34 @@ class GroundStation:
         view.status, view.status_rx = s, time.time()
         self.recorder.status(s)
 
-    def _on_alive(self, sample) -> None:
-        import zenoh
-
+    def on_presence(self, key: str, alive: bool) -> None:
+        """An agent's liveliness token appeared (alive) or went away."""
         self.traffic["alive"] += 1
-        aid = self.keys.agent_of(str(sample.key_expr))
+        aid = self.keys.agent_of(key)
         if aid is None or aid not in self.agents:
             return
         view = self.agents[aid]
-        if sample.kind == zenoh.SampleKind.PUT:
+        if alive:
             view.alive = view.seen_alive = True
             self.recorder.event("alive", agent=aid)
         else:
             view.alive = False
             self.recorder.event("gone", agent=aid)
 
-    def _on_mode_query(self, query) -> None:
+    def answer_mode_query(self, _payload: bytes | None) -> bytes:
+        """The current ModeCommand, for late joiners."""
         self.traffic["mode_query"] += 1
         with self.lock:
-            query.reply(self.keys.mode, encode(self.mode))
+            return encode(self.mode)
 
-    def _on_request(self, query) -> None:
+    def handle_request(self, payload: bytes | None) -> bytes:
+        """One operator Request (encoded) -> its Reply (encoded); never raises."""
         self.traffic["request"] += 1
         try:
-            payload = query.payload
             req = decode_request(payload if payload is not None else b"")
         except DecodeError as exc:
             self.drops.drop(str(exc))
-            query.reply(self.keys.gcs_request, encode(Reply(0, time.time(), False,
-                                                            f"bad request: {exc}")))
-            return
+            return encode(Reply(0, time.time(), False, f"bad request: {exc}"))
         ok, message = True, ""
         try:
             if req.kind in (RequestKind.MODE, RequestKind.HOLD) and self.landing:
@@ -251,8 +251,7 @@ class GroundStation:
             self.recorder.event("refused", name=req.name, params=dict(req.params), reason=message)
         except Exception as exc:  # a request must never kill the GCS
             ok, message = False, f"GCS error: {exc!r}"
-        query.reply(self.keys.gcs_request,
-                    encode(Reply(req.seq, time.time(), ok, message, self.mode)))
+        return encode(Reply(req.seq, time.time(), ok, message, self.mode))
 
     def _operator_override(self, what: str) -> None:
         """An operator's mode/hold overrides the mission: it stops advancing (until land)."""
@@ -385,10 +384,8 @@ class GroundStation:
     def drain(self) -> int:
         """Hand every pose and status waiting in the rings to their handlers."""
         taken = 0
-        for sub, handle in self._rings:
-            while (sample := sub.try_recv()) is not None:
-                handle(sample)
-                taken += 1
+        for ring, handle in self._rings:
+            taken += ring.drain(handle)
         return taken
 
     def tick(self) -> bool:
@@ -428,31 +425,18 @@ class GroundStation:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self.stop.set())
         sys.setswitchinterval(0.0005)  # callbacks must not wait behind the main thread
-        with open_session(self.bus_config(), check=bool(self.options.connect),
-                          what="the ground station") as session:
-            self.session = session
-            import zenoh
-
+        with open_bus(self.bus_config(), check=bool(self.options.connect),
+                      what="the ground station") as bus:
+            self.bus = bus
             # Poses (the agents' states a few times a second, sampled on common ticks: the
-            # full-rate states, N x rate = 2000/s at 100 x 20 Hz, cost ~65 us each in Python)
-            # and statuses go into rings drained once per GCS period: no Python thread wakes
-            # per sample. A ring drops its oldest samples if ever full (never blocks Zenoh).
-            self._rings = [
-                (session.declare_subscriber(self.keys.all_poses, zenoh.handlers.RingChannel(4096)),
-                 self._on_state),
-                (session.declare_subscriber(self.keys.all_status,
-                                            zenoh.handlers.RingChannel(4096)), self._on_status),
-            ]
-            subs = [
-                *(sub for sub, _ in self._rings),
-                session.liveliness().declare_subscriber(self.keys.alive_agents, self._on_alive,
-                                                        history=True),
-            ]
-            queryables = [
-                session.declare_queryable(self.keys.mode, self._on_mode_query),
-                session.declare_queryable(self.keys.gcs_request, self._on_request),
-            ]
-            token = session.liveliness().declare_token(self.keys.alive_gcs)
+            # full-rate states cost too much in Python) and statuses go into rings drained once
+            # per GCS period: no Python thread wakes per sample. A full ring drops its oldest.
+            self._rings = [(bus.ring(self.keys.all_poses, 4096), self.on_state),
+                           (bus.ring(self.keys.all_status, 4096), self.on_status)]
+            bus.watch_presence(self.keys.alive_agents, self.on_presence)
+            bus.queryable(self.keys.mode, self.answer_mode_query)
+            bus.queryable(self.keys.gcs_request, self.handle_request)
+            bus.token(self.keys.alive_gcs)
             try:
                 self._publish_mode()
                 self.recorder.event("gcs-ready", listen=list(self.options.listen),
@@ -476,11 +460,6 @@ class GroundStation:
                 self.recorder.event("gcs-exit", reason=self.final_reason,
                                     summary=self.summary(), dropped=dict(self.drops.reasons))
                 self.recorder.close()
-                token.undeclare()
-                for q in queryables:
-                    q.undeclare()
-                for s in subs:
-                    s.undeclare()
-                self.session = None
+                self.bus = None
         return 0
 

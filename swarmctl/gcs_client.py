@@ -22,8 +22,9 @@ from swarmctl.bus.codec import (
     decode_reply,
     encode,
 )
+from swarmctl.bus.config import BusConfig
 from swarmctl.bus.keys import SwarmKeys
-from swarmctl.bus.session import BusConfig
+from swarmctl.bus.session import Bus, connect
 from swarmctl.errors import SwarmctlError
 
 
@@ -33,26 +34,28 @@ class GcsUnreachable(SwarmctlError):
 
 @dataclass
 class GcsClient:
+    """A client session on the swarm's bus that talks to its GCS; close it (or use ``with``)."""
+
     keys: SwarmKeys
-    session: Any
-    _ctx: Any
+    bus: Bus
     timeout: float = 3.0
     seq: int = 0
 
     @classmethod
-    def open(cls, swarm: str, connect: tuple[str, ...], timeout: float = 3.0,
+    def open(cls, swarm: str, endpoints: tuple[str, ...], timeout: float = 3.0,
              mode: str = "client") -> GcsClient:
-        from swarmctl.bus.session import open_session
+        bus = connect(BusConfig(mode=mode, connect=tuple(endpoints), connect_timeout=5.0),
+                      what="the ground station's client")
+        return cls(SwarmKeys(swarm), bus, timeout)
 
-        ctx = open_session(BusConfig(mode=mode, connect=tuple(connect), connect_timeout=5.0),
-                           what="the ground station")
-        session = ctx.__enter__()
-        return cls(SwarmKeys(swarm), session, ctx, timeout)
+    def __enter__(self) -> GcsClient:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
 
     def close(self) -> None:
-        if self._ctx is not None:
-            self._ctx.__exit__(None, None, None)
-            self._ctx = None
+        self.bus.close()
 
     def request(self, kind: RequestKind, name: str = "",
                 params: dict[str, float] | None = None) -> Reply:
@@ -62,13 +65,11 @@ class GcsClient:
                       tuple((k, float(v)) for k, v in (params or {}).items()))
         deadline = time.monotonic() + self.timeout
         while True:
-            replies = self.session.get(self.keys.gcs_request, payload=encode(req),
-                                       timeout=max(0.2, deadline - time.monotonic()))
-            for r in replies:
-                if r.ok is None:
-                    continue
+            replies = self.bus.query(self.keys.gcs_request, encode(req),
+                                     timeout=max(0.2, deadline - time.monotonic()))
+            for payload in replies:
                 try:
-                    return decode_reply(r.ok.payload)
+                    return decode_reply(payload)
                 except DecodeError:
                     continue
             if time.monotonic() >= deadline:
@@ -98,9 +99,8 @@ class GcsClient:
             r = self.request(RequestKind.HOLD)
             return r.message if r.ok else f"refused: {r.message}"
         except GcsUnreachable as exc:
-            self.session.put(self.keys.cmd_all, encode(AgentCommand(1, time.time(),
-                                                                    Command.HOLD, 0)))
+            self.bus.put(self.keys.cmd_all, encode(AgentCommand(1, time.time(), Command.HOLD, 0)))
             return f"{exc}; sent HOLD to every agent directly"
 
     def broadcast_land(self) -> None:
-        self.session.put(self.keys.cmd_all, encode(AgentCommand(1, time.time(), Command.LAND, 0)))
+        self.bus.put(self.keys.cmd_all, encode(AgentCommand(1, time.time(), Command.LAND, 0)))

@@ -25,11 +25,13 @@ from typing import Any
 
 import numpy as np
 
+from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
 from swarmctl.modes import ModeBook, ModeError
 from swarmctl.runrecord import RunLayout, new_run_dir
-from swarmctl.supervise import Exit, Supervisor, Waves, realtime, realtime_refusal
+from swarmctl.supervise import Exit, Supervisor, Waves
+from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
 
@@ -207,8 +209,8 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
 
 def agent_settings(plan: RunPlan, i: int):
     """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
-    from swarmctl.agent import AgentSettings, Geofence, Origin
-    from swarmctl.bus.session import BusConfig
+    from swarmctl.agent.settings import AgentSettings, Geofence, Origin
+    from swarmctl.bus.config import BusConfig
     from swarmctl.control import AgentRow
     from swarmctl.link.config import VehicleConfig
 
@@ -249,7 +251,7 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     none between agents that do not talk (the gossip mesh linked all N (N-1) / 2 pairs). Tools
     and the GCS reach every agent through the router; agents started earlier listen already
     (agents start in id order), a later one's link is retried by Zenoh in the background."""
-    from swarmctl.bus.session import BusConfig
+    from swarmctl.bus.config import BusConfig
 
     ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
@@ -260,18 +262,6 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
                      lowlatency=True)
-
-
-# One Zenoh worker thread per agent (rx, tx, accept, timers handed over to it): an agent moves a
-# few hundred samples a second, and Zenoh's default runtimes (6-7 threads) cost a thread wake-up
-# per hop. Measured at 100 agents x 20 Hz on 2 cores: 14.8-16.8 Hz achieved with the defaults,
-# 19.9 Hz with this. A ZENOH_RUNTIME already in the environment wins.
-AGENT_ZENOH_RUNTIME = ("(rx: (handover: app), tx: (handover: app), acc: (handover: app), "
-                       "net: (handover: app), app: (worker_threads: 1))")
-
-
-def agent_env() -> dict[str, str]:
-    return {} if "ZENOH_RUNTIME" in os.environ else {"ZENOH_RUNTIME": AGENT_ZENOH_RUNTIME}
 
 
 def agent_nice(n: int) -> int:
@@ -508,7 +498,7 @@ class Launch:
         size = self.wave_size or 2 * (os.cpu_count() or 1)
         waves = Waves(range(1, n + 1), size, self.wave_patience)
         self.say(f"starting {n} agents, {size} at a time")
-        presence = AgentPresence(client.session, client.keys)
+        presence = AgentPresence(client.bus, client.keys)
         last_print = time.monotonic()
         try:
             while True:
@@ -518,7 +508,7 @@ class Launch:
                     # imports at most at nice 10 (a nice-19 interpreter took 3.6 s to start
                     # against 50 flying agents); the agent lowers itself to its settings'
                     # nice (19 from 50 agents) before it opens its session
-                    self.sup.start(f"agent-{i}", self.agent_args(i), env=agent_env(),
+                    self.sup.start(f"agent-{i}", self.agent_args(i), env=small_runtime_env(),
                                    nice=min(10, agent_nice(n)))
                 if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
                     break

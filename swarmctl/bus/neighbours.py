@@ -2,7 +2,7 @@
 
 Two ways to receive (``subscribe(..., polled=...)``):
 
-* polled (the agent's default): each subscriber is a Zenoh ``RingChannel`` that Zenoh's own
+* polled (the agent's default): each subscriber is a ring (``Bus.ring``) that Zenoh's own
   receive thread fills without touching Python; the control loop drains them (``poll``) while it
   waits for the tick's states (``wait_fresh`` sleeps in short, growing steps). No Python thread
   wakes per sample: a callback subscriber costs a thread switch and a GIL hand-over per sample
@@ -44,8 +44,7 @@ class NeighbourStates:
         self.complete = threading.Event()
         self.need_t = float("-inf")
         self.give_up_before = float("-inf")
-        self._subscribers: list = []
-        self._rings: list[tuple[int, object]] = []  # (j, subscriber) when polled
+        self._rings: list[tuple[int, object]] = []  # (j, Ring) when polled
         self.polls = 0  # wake-ups spent polling (cost accounting)
         self.expect = 0.001  # s: how long a tick's set usually takes to complete
         self.misses = 0.0  # running share of waits whose first look came too early
@@ -85,15 +84,9 @@ class NeighbourStates:
     def poll(self) -> int:
         """Drain the ring subscribers (polled mode) into the slots; returns the samples taken."""
         taken = 0
-        for j, sub in self._rings:
-            while True:
-                try:
-                    sample = sub.try_recv()
-                except Exception:  # the subscriber is closed (shutting down)
-                    sample = None
-                if sample is None:
-                    break
-                self.offer(j, sample.payload)
+        for j, ring in self._rings:
+            while (msg := ring.take()) is not None:
+                self.offer(j, msg[1])
                 taken += 1
         return taken
 
@@ -151,31 +144,24 @@ class NeighbourStates:
             first = False
             step, later = later, min(max_step, later * 1.5)
 
-    def subscribe(self, session, keys: SwarmKeys, polled: bool = False) -> NeighbourStates:
+    def add_ring(self, j: int, ring) -> None:
+        """Poll ``ring`` (anything with ``take() -> (key, payload) | None``, such as a
+        swarmctl.bus.session.Ring) for neighbour ``ids[j]``'s states."""
+        self._rings.append((j, ring))
+
+    def subscribe(self, bus, keys: SwarmKeys, polled: bool = False) -> NeighbourStates:
+        """Subscribe on ``bus`` (a swarmctl.bus.session.Bus) to exactly the neighbours' state
+        keys; the bus undeclares them when it closes."""
         for j, nid in enumerate(self.ids):
             if polled:
-                import zenoh
-
                 # a few samples deep: a malformed payload cannot hide the good state behind it
-                sub = session.declare_subscriber(keys.state(nid), zenoh.handlers.RingChannel(4))
-                self._rings.append((j, sub))
+                self.add_ring(j, bus.ring(keys.state(nid), 4))
             else:
-                sub = session.declare_subscriber(keys.state(nid),
-                                                 lambda s, j=j: self.offer(j, s.payload))
-            self._subscribers.append(sub)
+                bus.subscribe(keys.state(nid), lambda _key, payload, j=j: self.offer(j, payload))
         return self
 
-    def close(self) -> None:
-        for sub in self._subscribers:
-            try:
-                sub.undeclare()
-            except Exception:  # session already closed
-                pass
-        self._subscribers.clear()
-        self._rings.clear()
 
-
-def subscribe_neighbours(session, keys: SwarmKeys, ids: Sequence[int],
+def subscribe_neighbours(bus, keys: SwarmKeys, ids: Sequence[int],
                          polled: bool = False) -> NeighbourStates:
     """Subscribe to exactly the state keys of ``ids`` (never the whole swarm)."""
-    return NeighbourStates(ids).subscribe(session, keys, polled)
+    return NeighbourStates(ids).subscribe(bus, keys, polled)

@@ -12,36 +12,27 @@ from collections.abc import Iterable
 from swarmctl.bus.keys import SwarmKeys
 
 
-def declare_alive(session, key: str):
-    """Declare this process's liveliness token; undeclare it (or close the session) to leave."""
-    return session.liveliness().declare_token(key)
-
-
 class AgentPresence:
-    """The set of agent ids whose liveliness token is currently alive (history included)."""
+    """The set of agent ids whose liveliness token is currently alive (history included), on a
+    swarmctl.bus.session.Bus; ``changed`` is set on every change."""
 
-    def __init__(self, session, keys: SwarmKeys) -> None:
-        import zenoh
-
-        self._keys = keys
+    def __init__(self, bus, keys: SwarmKeys) -> None:
         self._alive: set[int] = set()
         self._lock = threading.Lock()
         self.changed = threading.Event()
 
-        def on_sample(sample) -> None:
-            aid = keys.agent_of(str(sample.key_expr))
+        def on_change(key: str, alive: bool) -> None:
+            aid = keys.agent_of(key)
             if aid is None:
                 return
             with self._lock:
-                if sample.kind == zenoh.SampleKind.PUT:
+                if alive:
                     self._alive.add(aid)
                 else:
                     self._alive.discard(aid)
             self.changed.set()
 
-        self._sub = session.liveliness().declare_subscriber(
-            keys.alive_agents, on_sample, history=True
-        )
+        self._watch = bus.watch_presence(keys.alive_agents, on_change)
 
     @property
     def alive(self) -> frozenset[int]:
@@ -61,13 +52,4 @@ class AgentPresence:
             self.changed.wait(min(remaining, 0.2))
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
-
-
-def gcs_alive(session, keys: SwarmKeys, timeout: float = 1.0) -> bool:
-    """Whether a ground station's liveliness token is present (a bounded liveliness query)."""
-    replies = session.liveliness().get(keys.alive_gcs, timeout=timeout)
-    return any(reply.ok is not None for reply in replies)
+        self._watch.close()

@@ -1,144 +1,36 @@
-"""Zenoh session configuration and the session-open helper.
+"""The bus port: the one module that drives the Zenoh API.
 
-Runs never depend on multicast: scouting multicast is off and endpoints are explicit.
+``with open_bus(config, what="agent 3") as bus:`` opens a session and always closes it, with every
+publisher, subscriber, queryable and liveliness token declared through it undeclared first (a
+declared callback subscriber keeps the interpreter from exiting otherwise). Callers get plain
+``bytes`` payloads and ``str`` keys, never Zenoh's types:
 
-* ``peer`` with a hub: the hub (e.g. the GCS or the launcher) listens on a fixed endpoint; every
-  other peer connects to it **and** listens on ``tcp/127.0.0.1:0`` with gossip on, so the peer mesh
-  forms (with ``listen: []`` a peer would silently see only the hub's data).
-* ``client`` to a ``router``: the router listens, clients connect (one extra hop, always delivers).
-  Across hosts run ``zenohd`` (or ``swarmctl``'s router session) on ``tcp/<host>:7447``.
+* ``bus.publisher(key)`` -> ``.put(payload)``; ``bus.put(key, payload)`` for a one-off message;
+* ``bus.subscribe(key, on_message)``: ``on_message(key, payload)`` on a Zenoh thread;
+* ``bus.ring(key, depth)``: a latest-values buffer that Zenoh fills without waking any Python
+  thread; the owner drains it (``take``/``drain``) when it wants the data (control loops, the GCS);
+* ``bus.queryable(key, answer)``: ``answer(payload or None) -> bytes`` replied on ``key``;
+  ``bus.query(key, payload, timeout)`` -> the replies' payloads (bounded);
+* ``bus.token(key)``, ``bus.watch_presence(key_expr, on_change)`` (liveliness with history) and
+  ``bus.present(key, timeout)``.
 
 A peer whose connect endpoint is unreachable opens *without error* and retries silently, so
-:func:`open_session` checks that at least one remote session is reachable before returning.
+``open_bus`` checks that at least one remote session is reachable before returning.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
 
+import zenoh
+
+from swarmctl.bus.config import BusConfig
 from swarmctl.bus.errors import BusError
 
-MODES = ("peer", "client", "router")
-_PROTOCOLS = ("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/", "ws/")
-DEFAULT_PEER_LISTEN = ("tcp/127.0.0.1:0",)
-
-
-def _check_endpoint(ep: object, where: str) -> str:
-    if not isinstance(ep, str) or not ep.startswith(_PROTOCOLS) or ":" not in ep:
-        raise BusError(
-            f"{where}: endpoint {ep!r} is not a Zenoh locator; write e.g. 'tcp/127.0.0.1:7447'"
-        )
-    return ep
-
-
-@dataclass(frozen=True)
-class BusConfig:
-    """Where this process's Zenoh session listens and connects.
-
-    ``listen`` defaults to ``tcp/127.0.0.1:0`` for peers (needed for the gossip mesh) and to nothing
-    for clients. ``connect_timeout`` bounds the connectivity check of :func:`open_session`.
-    ``lowlatency``: Zenoh's low-latency transport on links where both ends ask for it (a
-    ``put`` writes to the socket on the caller's thread instead of waking Zenoh's TX thread;
-    no QoS priorities, which swarmctl does not use); a link to a session without it falls back
-    to the ordinary transport. The launcher sets it on the agents' neighbour links.
-    """
-
-    mode: str = "peer"
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] | None = None
-    connect_timeout: float = 5.0
-    gossip: bool = True
-    lowlatency: bool = False
-
-    def __post_init__(self) -> None:
-        if self.listen is None:  # normalise, so equal configs compare equal after a round trip
-            default = DEFAULT_PEER_LISTEN if self.mode == "peer" else ()
-            object.__setattr__(self, "listen", default)
-        if self.mode not in MODES:
-            raise BusError(f"bus.mode {self.mode!r} is not one of {', '.join(MODES)}")
-        for ep in self.connect:
-            _check_endpoint(ep, "bus.connect")
-        for ep in self.listen or ():
-            _check_endpoint(ep, "bus.listen")
-        if self.mode == "client" and not self.connect:
-            raise BusError("bus.mode 'client' needs bus.connect: the router's endpoint(s)")
-        if not self.connect_timeout > 0:
-            raise BusError(f"bus.connect_timeout must be > 0 s, got {self.connect_timeout!r}")
-
-    @property
-    def listen_endpoints(self) -> tuple[str, ...]:
-        if self.listen is not None:
-            return self.listen
-        return DEFAULT_PEER_LISTEN if self.mode == "peer" else ()
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "mode": self.mode,
-            "connect": list(self.connect),
-            "listen": list(self.listen_endpoints),
-            "connect_timeout": self.connect_timeout,
-            "gossip": self.gossip,
-            "lowlatency": self.lowlatency,
-        }
-
-    @classmethod
-    def from_dict(cls, raw: Mapping[str, Any], where: str = "bus") -> BusConfig:
-        if not isinstance(raw, Mapping):
-            raise BusError(f"{where} must be an object with mode/connect/listen")
-        unknown = set(raw) - {"mode", "connect", "listen", "connect_timeout", "gossip",
-                              "lowlatency"}
-        if unknown:
-            raise BusError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: mode, connect, "
-                           "listen, connect_timeout, gossip, lowlatency")
-        if not isinstance(raw.get("lowlatency", False), bool):
-            raise BusError(f"{where}.lowlatency must be true or false, got "
-                           f"{raw['lowlatency']!r}")
-
-        def endpoints(name: str) -> tuple[str, ...] | None:
-            value = raw.get(name)
-            if value is None:
-                return None
-            if isinstance(value, str):
-                value = [value]
-            if not isinstance(value, list):
-                raise BusError(
-                    f"{where}.{name} must be a list of endpoints like 'tcp/127.0.0.1:7447'"
-                )
-            return tuple(_check_endpoint(ep, f"{where}.{name}") for ep in value)
-
-        try:
-            return cls(
-                mode=str(raw.get("mode", "peer")),
-                connect=endpoints("connect") or (),
-                listen=endpoints("listen"),
-                connect_timeout=float(raw.get("connect_timeout", 5.0)),
-                gossip=bool(raw.get("gossip", True)),
-                lowlatency=raw.get("lowlatency", False),
-            )
-        except (TypeError, ValueError) as exc:
-            raise BusError(f"{where}: {exc}") from exc
-        except BusError as exc:
-            raise BusError(f"{where}: {exc}") from None
-
-    def zenoh_config(self):  # -> zenoh.Config
-        import zenoh
-
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen_endpoints)))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        if self.mode != "client":
-            conf.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip))
-        if self.lowlatency:
-            conf.insert_json5("transport/unicast/lowlatency", "true")
-            conf.insert_json5("transport/unicast/qos/enabled", "false")
-        return conf
+OnMessage = Callable[[str, bytes], None]
 
 
 @dataclass
@@ -149,45 +41,198 @@ class Remotes:
     peers: list[str] = field(default_factory=list)
 
 
-def remotes(session) -> Remotes:
-    info = session.info
-    return Remotes([str(z) for z in info.routers_zid()], [str(z) for z in info.peers_zid()])
+class Publisher:
+    """A declared publisher of one key; ``put`` sends one payload."""
+
+    __slots__ = ("put",)
+
+    def __init__(self, publisher) -> None:
+        self.put: Callable[[bytes], None] = publisher.put
 
 
-def wait_connected(session, timeout: float, what: str = "the bus") -> Remotes:
-    """Wait (bounded) until the session sees at least one router or peer; BusError otherwise."""
-    deadline = time.monotonic() + timeout
-    while True:
-        seen = remotes(session)
-        if seen.routers or seen.peers:
-            return seen
-        if time.monotonic() >= deadline:
-            raise BusError(
-                f"no Zenoh router or peer reachable for {what} after {timeout:g} s; check that the "
-                "hub/router is running and that bus.connect points at its listen endpoint"
-            )
-        time.sleep(0.01)
+class Ring:
+    """The newest ``depth`` messages of one key expression, filled by Zenoh's receive thread
+    (no Python thread wakes per message); when full, the oldest are overwritten."""
+
+    def __init__(self, subscriber) -> None:
+        self._recv = subscriber.try_recv
+        self.closed = False
+
+    def take(self) -> tuple[str, bytes] | None:
+        """The oldest waiting message as (key, payload), or None when empty or closed."""
+        if self.closed:
+            return None
+        try:
+            sample = self._recv()
+        except zenoh.ZError:  # the subscriber is being undeclared (shutting down)
+            return None
+        if sample is None:
+            return None
+        return str(sample.key_expr), sample.payload.to_bytes()
+
+    def drain(self, handle: OnMessage) -> int:
+        """Hand every waiting message to ``handle(key, payload)``; returns how many."""
+        taken = 0
+        while (msg := self.take()) is not None:
+            handle(*msg)
+            taken += 1
+        return taken
 
 
-@contextlib.contextmanager
-def open_session(config: BusConfig, check: bool = True, what: str = "the bus") -> Iterator[Any]:
-    """``with open_session(cfg) as s:`` opens a session and always closes it (exit-hang gotcha).
+class Bus:
+    """One open Zenoh session and everything declared on it (see the module docstring)."""
 
-    With ``check`` and connect endpoints, it waits up to ``connect_timeout`` for a remote session.
-    """
-    import zenoh
+    def __init__(self, session, config: BusConfig, what: str) -> None:
+        self._session = session
+        self.config = config
+        self.what = what
+        self._declared = contextlib.ExitStack()
+        self.callback_errors = 0  # exceptions raised by subscriber callbacks (Zenoh swallows them)
 
+    # ---------------------------------------------------------------- declarations
+    def _keep(self, declaration, undeclare: Callable[[], None] | None = None):
+        self._declared.callback(_quietly, undeclare or declaration.undeclare)
+        return declaration
+
+    def publisher(self, key: str, express: bool = False) -> Publisher:
+        """``express``: send at once instead of batching (latency over throughput)."""
+        return Publisher(self._keep(self._session.declare_publisher(key, express=express)))
+
+    def put(self, key: str, payload: bytes) -> None:
+        self._session.put(key, payload)
+
+    def subscribe(self, key: str, on_message: OnMessage) -> None:
+        """Call ``on_message(key, payload)`` on a Zenoh thread for every message on ``key``;
+        an exception it raises is counted in ``callback_errors`` (the subscriber keeps going)."""
+        def deliver(sample) -> None:
+            try:
+                on_message(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:
+                self.callback_errors += 1
+
+        self._keep(self._session.declare_subscriber(key, deliver))
+
+    def ring(self, key: str, depth: int) -> Ring:
+        sub = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
+        ring = Ring(sub)
+
+        def close() -> None:
+            ring.closed = True
+            sub.undeclare()
+
+        self._keep(sub, close)
+        return ring
+
+    def queryable(self, key: str, answer: Callable[[bytes | None], bytes | None]) -> None:
+        """Answer queries on ``key`` with ``answer(query payload or None)`` (None: no reply)."""
+        def on_query(query) -> None:
+            payload = query.payload
+            try:
+                reply = answer(None if payload is None else payload.to_bytes())
+            except Exception:
+                self.callback_errors += 1
+                return
+            if reply is not None:
+                query.reply(key, reply)
+
+        self._keep(self._session.declare_queryable(key, on_query))
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
+        """Every reply's payload to one query on ``key`` (bounded by ``timeout`` s)."""
+        replies = self._session.get(key, payload=payload, timeout=timeout)
+        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+    def token(self, key: str) -> Declaration:
+        """Declare a liveliness token: present until ``close()`` or the session closes."""
+        return Declaration(self._keep(self._session.liveliness().declare_token(key)))
+
+    def watch_presence(self, key_expr: str, on_change: Callable[[str, bool], None]):
+        """``on_change(key, alive)`` for every liveliness token matching ``key_expr``, those
+        already present included; returns a handle whose ``close()`` stops watching."""
+        def deliver(sample) -> None:
+            try:
+                on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                self.callback_errors += 1
+
+        sub = self._session.liveliness().declare_subscriber(key_expr, deliver, history=True)
+        return Declaration(self._keep(sub))
+
+    def present(self, key: str, timeout: float = 1.0) -> bool:
+        """Whether a liveliness token matching ``key`` is present (a bounded query)."""
+        replies = self._session.liveliness().get(key, timeout=timeout)
+        return any(reply.ok is not None for reply in replies)
+
+    # ---------------------------------------------------------------- connectivity
+    def remotes(self) -> Remotes:
+        info = self._session.info
+        return Remotes([str(z) for z in info.routers_zid()], [str(z) for z in info.peers_zid()])
+
+    def wait_connected(self, timeout: float) -> Remotes:
+        """Wait (bounded) until the session sees a router or a peer; BusError otherwise."""
+        deadline = time.monotonic() + timeout
+        while True:
+            seen = self.remotes()
+            if seen.routers or seen.peers:
+                return seen
+            if time.monotonic() >= deadline:
+                raise BusError(
+                    f"no Zenoh router or peer reachable for {self.what} after {timeout:g} s; "
+                    "check that the hub/router is running and that bus.connect points at its "
+                    "listen endpoint")
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        """Undeclare everything (newest first), then close the session; idempotent."""
+        if self._session is None:
+            return
+        self._declared.close()
+        session, self._session = self._session, None
+        _quietly(session.close)
+
+
+class Declaration:
+    """Something declared on the bus that its owner may withdraw early (``close``)."""
+
+    def __init__(self, declared) -> None:
+        self._declared = declared
+
+    def close(self) -> None:
+        _quietly(self._declared.undeclare)
+
+
+def _quietly(close: Callable[[], None]) -> None:
+    try:
+        close()
+    except zenoh.ZError:  # already undeclared, or the session closed under it
+        pass
+
+
+def connect(config: BusConfig, check: bool = True, what: str = "the bus") -> Bus:
+    """Open a session (the caller closes it: prefer ``with open_bus(...)``). With ``check`` and
+    connect endpoints, wait up to ``connect_timeout`` for a remote session."""
     try:
         session = zenoh.open(config.zenoh_config())
     except zenoh.ZError as exc:
         raise BusError(
-            f"cannot open a Zenoh {config.mode} session (connect={list(config.connect)}, "
+            f"{what}: cannot open a Zenoh {config.mode} session (connect={list(config.connect)}, "
             f"listen={list(config.listen_endpoints)}): {exc}; check the endpoints and that the "
-            "router is running / the listen port is free"
-        ) from exc
+            "router is running / the listen port is free") from exc
+    bus = Bus(session, config, what)
     try:
         if check and config.connect:
-            wait_connected(session, config.connect_timeout, what)
-        yield session
+            bus.wait_connected(config.connect_timeout)
+    except BaseException:
+        bus.close()
+        raise
+    return bus
+
+
+@contextlib.contextmanager
+def open_bus(config: BusConfig, check: bool = True, what: str = "the bus") -> Iterator[Bus]:
+    """``with open_bus(cfg) as bus:`` — see :func:`connect`; the session always closes."""
+    bus = connect(config, check, what)
+    try:
+        yield bus
     finally:
-        session.close()
+        bus.close()

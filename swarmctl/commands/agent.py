@@ -15,7 +15,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from swarmctl.agent import load_settings
+    from swarmctl.agent.settings import load_settings
 
     settings = load_settings(args.settings, run_dir=args.run_dir)
     if args.vehicle_url:
@@ -30,6 +30,6 @@ def run(args: argparse.Namespace) -> int:
               f"{settings.vehicle.url} ({settings.vehicle.flavour}), bus {settings.bus.mode} "
               f"connect={list(settings.bus.connect)}")
         return 0
-    from swarmctl.agent import run_agent
+    from swarmctl.agent.runtime import run_agent
 
     return run_agent(settings)

@@ -26,29 +26,24 @@ class _Collector:
         self.status: dict[int, object] = {}
         self.lock = threading.Lock()
 
-        def on_state(sample) -> None:
+        def on_state(_key: str, payload: bytes) -> None:
             try:
-                s = decode_state(sample.payload)
+                s = decode_state(payload)
             except DecodeError:
                 return
             with self.lock:
                 self.states[s.id] = s
 
-        def on_status(sample) -> None:
+        def on_status(_key: str, payload: bytes) -> None:
             try:
-                s = decode_status(sample.payload)
+                s = decode_status(payload)
             except DecodeError:
                 return
             with self.lock:
                 self.status[s.id] = s
 
-        keys = client.keys
-        self.subs = [client.session.declare_subscriber(keys.all_poses, on_state),
-                     client.session.declare_subscriber(keys.all_status, on_status)]
-
-    def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
+        client.bus.subscribe(client.keys.all_poses, on_state)
+        client.bus.subscribe(client.keys.all_status, on_status)
 
 
 def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
@@ -101,5 +96,4 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        col.close()
         client.close()

@@ -18,8 +18,7 @@ import pytest
 
 from swarmctl.bus.codec import AgentState, Command, ModeCommand, decode_state, decode_status, encode
 from swarmctl.bus.keys import SwarmKeys
-from swarmctl.bus.presence import declare_alive
-from swarmctl.supervise import realtime_refusal
+from swarmctl.threads import realtime_refusal
 from tests.e2e.test_agent_support import (
     SQUARE,
     SQUARE_EDGES,
@@ -43,7 +42,9 @@ class FakeNeighbours:
 
     def __init__(self, hub: Hub, keys: SwarmKeys) -> None:
         self.hub, self.keys = hub, keys
-        self.tokens = [declare_alive(hub.session, keys.alive_agent(j)) for j in (2, 3, 4)]
+        self.bus = hub.bus  # the tokens go when the hub closes
+        for j in (2, 3, 4):
+            self.bus.token(keys.alive_agent(j))
         self.silent: set[int] = set()
         self.t0 = time.time()
         self.stop = threading.Event()
@@ -62,13 +63,11 @@ class FakeNeighbours:
             for j in (2, 3, 4):
                 if j not in self.silent:
                     state = AgentState(j, seq, now, self.position(j, now), (SPEED, 0.0, 0.0), 1)
-                    self.hub.session.put(self.keys.state(j), encode(state))
+                    self.bus.put(self.keys.state(j), encode(state))
 
     def close(self) -> None:
         self.stop.set()
         self.thread.join(timeout=2)
-        for tok in self.tokens:
-            tok.undeclare()
 
 
 def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigterm(
@@ -81,17 +80,15 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
                             ((0.0, 0.0), (0.0, 0.0)), (SPEED / SCALE, 0.0))
     queried = threading.Event()
 
-    def on_query(query) -> None:  # the GCS's answer to late joiners: the current mode
+    def on_query(_payload) -> bytes:  # the GCS's answer to late joiners: the current mode
         queried.set()
-        query.reply(keys.mode, encode(translate))
+        return encode(translate)
 
-    queryable = hub.session.declare_queryable(keys.mode, on_query)
+    hub.bus.queryable(keys.mode, on_query)
     states: list[AgentState] = []
     statuses: list = []
-    subs = [hub.session.declare_subscriber(keys.state(1),
-                                           lambda s: states.append(decode_state(s.payload))),
-            hub.session.declare_subscriber(keys.status(1),
-                                           lambda s: statuses.append(decode_status(s.payload)))]
+    hub.bus.subscribe(keys.state(1), lambda _k, p: states.append(decode_state(p)))
+    hub.bus.subscribe(keys.status(1), lambda _k, p: statuses.append(decode_status(p)))
     fakes = FakeNeighbours(hub, keys)
     try:
         # standalone, the agent asks for real-time scheduling itself (the launcher does it for
@@ -146,13 +143,10 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
         # a LAND mode (the GCS's `swarmctl land`): it lands on the activation tick and exits 0
         land = ModeCommand(8, time.time(), time.time() + 0.3, "land", Command.LAND,
                            ((0.0, 0.0), (0.0, 0.0)), (0.0, 0.0))
-        hub.session.put(keys.mode, encode(land))
+        hub.bus.put(keys.mode, encode(land))
         assert agent.wait(timeout=30) == 0
         log = (tmp_path / "agent-1.log").read_text()
         assert "switched to mode 'land' seq 8" in log and "landed" in log
     finally:
         fakes.close()
-        for sub in subs:
-            sub.undeclare()
-        queryable.undeclare()
         hub.close()

@@ -20,8 +20,8 @@ import psutil
 import pytest
 
 from swarmctl.bus.codec import Phase, decode_status
+from swarmctl.bus.config import BusConfig
 from swarmctl.bus.keys import SwarmKeys
-from swarmctl.bus.session import BusConfig
 from tests.e2e.test_agent_support import (
     Hub,
     design_rows,
@@ -68,11 +68,11 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
     hub = Hub(router=BUS == "client")
     keys = SwarmKeys("scale")
     statuses: dict[int, object] = {}
-    def on_status(sample) -> None:
-        st = decode_status(sample.payload)
+    def on_status(_key, payload) -> None:
+        st = decode_status(payload)
         statuses[st.id] = st
 
-    sub = hub.session.declare_subscriber(keys.all_status, on_status)
+    hub.bus.subscribe(keys.all_status, on_status)
     try:
         t0 = time.monotonic()
         agents = [start_agent(processes, settings_for(
@@ -128,5 +128,4 @@ def test_scale(processes, tmp_path, n: int, rate: int) -> None:
         assert all(a.poll() is None for a in agents), "an agent died"
         assert achieved > 0.5 * rate
     finally:
-        sub.undeclare()
         hub.close()

@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmctl.agent import AgentSettings, Geofence
-from swarmctl.bus.session import BusConfig
+from swarmctl.agent.settings import AgentSettings, Geofence
+from swarmctl.bus.config import BusConfig
+from swarmctl.bus.session import connect
 from swarmctl.control import AgentRow, basis_names
 from swarmctl.link.config import VehicleConfig
 from tests.helpers import ProcessGroup, free_tcp_port, free_udp_port
@@ -92,15 +93,13 @@ class Hub:
     """The test's own Zenoh peer: the hub the agents connect to (plays a minimal GCS)."""
 
     def __init__(self, port: int | None = None, router: bool = False) -> None:
-        import zenoh
-
         self.port = port or free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.config = BusConfig(mode="router" if router else "peer", listen=(self.endpoint,))
-        self.session = zenoh.open(self.config.zenoh_config())
+        self.bus = connect(self.config, what="the test hub")
 
     def close(self) -> None:
-        self.session.close()
+        self.bus.close()
 
 
 def start_emulator(processes: ProcessGroup, run_dir: Path, homes: list[tuple[float, float]],

@@ -47,21 +47,21 @@ def test_square_swarm_flies_switches_holds_and_lands(processes, tmp_path) -> Non
     keys = SwarmKeys("e2e")
     statuses: dict[int, object] = {}
 
-    def on_status(sample) -> None:
-        st = decode_status(sample.payload)
+    def on_status(_key, payload) -> None:
+        st = decode_status(payload)
         statuses[st.id] = st
 
     states: dict[int, object] = {}
 
-    def on_state(sample) -> None:
+    def on_state(_key, payload) -> None:
         try:
-            st = decode_state(sample.payload)
+            st = decode_state(payload)
         except Exception:
             return  # the malformed payload this test publishes itself
         states[st.id] = st
 
-    sub = hub.session.declare_subscriber(keys.all_status, on_status)
-    sub2 = hub.session.declare_subscriber(keys.all_states, on_state)
+    hub.bus.subscribe(keys.all_status, on_status)
+    hub.bus.subscribe(keys.all_states, on_state)
     try:
         agents = {}
         for row, veh in zip(rows, ready["vehicles"], strict=True):
@@ -81,12 +81,12 @@ def test_square_swarm_flies_switches_holds_and_lands(processes, tmp_path) -> Non
 
         # a malformed payload on agent 2's state key: counted by its neighbours, ignored
         for _ in range(3):
-            hub.session.put(keys.state(2), b"not a swarm message")
+            hub.bus.put(keys.state(2), b"not a swarm message")
         # a slow rotation, activated half a second ahead: every agent switches on the same tick
         activate = time.time() + 0.5
         rot = ModeCommand(1, time.time(), activate, "rotate", Command.FLY,
                           ((0.0, -0.2), (0.2, 0.0)), (0.0, 0.0))
-        hub.session.put(keys.mode, encode(rot))
+        hub.bus.put(keys.mode, encode(rot))
         wait_for(lambda: all(st.mode_seq == 1 for st in statuses.values()), 10, "mode seq 1")
         time.sleep(1.0)
         switch_ticks = set()
@@ -117,11 +117,9 @@ def test_square_swarm_flies_switches_holds_and_lands(processes, tmp_path) -> Non
                        for r in held)
 
         # land everyone that is left; they exit 0
-        hub.session.put(keys.cmd_all, encode(AgentCommand(1, time.time(), Command.LAND)))
+        hub.bus.put(keys.cmd_all, encode(AgentCommand(1, time.time(), Command.LAND)))
         for j in (1, 2, 3):
             assert agents[j].wait(timeout=40) == 0, agents[j].stdout.read()
         assert all("landed" in (tmp_path / f"agent-{j}.log").read_text() for j in (1, 2, 3))
     finally:
-        sub.undeclare()
-        sub2.undeclare()
         hub.close()

@@ -98,22 +98,22 @@ def bad_inputs(run_dir: Path) -> dict:
     r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
                        capture_output=True, text=True, timeout=60)
     out["status"] = (r.returncode, r.stdout + r.stderr)
+    from swarmctl.bus.config import BusConfig
     from swarmctl.bus.keys import SwarmKeys
-    from swarmctl.bus.session import BusConfig, open_session
+    from swarmctl.bus.session import open_bus
 
     info = json.loads((run_dir / "run.json").read_text())
     keys = SwarmKeys(info["swarm"])
     # a client of the GCS's router, as every tool is (the router serves clients; it does not
     # broker between peers, so a peer linked only to the hub would reach no agent)
-    with open_session(BusConfig(mode="client", connect=(info["hub"],))) as s:
+    with open_bus(BusConfig(mode="client", connect=(info["hub"],))) as s:
         time.sleep(0.5)
         for _ in range(20):
             s.put(keys.state(2), b"\x00garbage")
             s.put(keys.state(3), b"SW\x01\x01" + b"\x00" * 10)  # ours, truncated
             s.put(keys.mode, b"not a mode")
             time.sleep(0.02)
-        replies = list(s.get(keys.gcs_request, payload=b"junk", timeout=3.0))
-        out["junk_request_replied"] = any(r.ok is not None for r in replies)
+        out["junk_request_replied"] = bool(s.query(keys.gcs_request, b"junk", timeout=3.0))
     return out
 
 

@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from swarmctl.runrecord import RunLayout
-from swarmctl.supervise import realtime_refusal
+from swarmctl.threads import realtime_refusal
 from tests.e2e.test_swarm_flight import _write_inputs, launch_args
 
 pytestmark = pytest.mark.e2e

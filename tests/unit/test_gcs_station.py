@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import time
-from types import SimpleNamespace
 
 import pytest
 
@@ -29,15 +28,6 @@ MISSION = {"on_agent_lost": "land", "phases": [
     {"mode": "consensus", "params": {"rate": 0.1}, "until": {"elapsed": 5}}, {"action": "land"}]}
 
 
-class FakeQuery:
-    def __init__(self, payload: bytes) -> None:
-        self.payload = payload
-        self.replies: list = []
-
-    def reply(self, key, payload) -> None:
-        self.replies.append(decode_reply(payload))
-
-
 @pytest.fixture
 def gcs(tmp_path):
     (tmp_path / "f.yaml").write_text("name: f\n")
@@ -51,10 +41,8 @@ def gcs(tmp_path):
 
 
 def ask(g, kind, name="", **params):
-    q = FakeQuery(encode(Request(7, time.time(), kind, name, tuple(params.items()))))
-    g._on_request(q)
-    [r] = q.replies
-    return r
+    return decode_reply(g.handle_request(
+        encode(Request(7, time.time(), kind, name, tuple(params.items())))))
 
 
 def test_unknown_mode_is_refused_and_the_mode_kept(gcs):
@@ -83,9 +71,8 @@ def test_accepted_mode_gets_new_seq_and_an_aligned_future_tick(gcs):
 
 
 def test_garbage_request_gets_a_refusal_not_a_crash(gcs):
-    q = FakeQuery(b"junk")
-    gcs._on_request(q)
-    assert not q.replies[0].ok and "bad request" in q.replies[0].message
+    reply = decode_reply(gcs.handle_request(b"junk"))
+    assert not reply.ok and "bad request" in reply.message
     assert gcs.drops.total == 1
 
 
@@ -100,11 +87,11 @@ def _status(i, phase=Phase.FLYING, stale=()):
 
 def _feed(g, i, phase=Phase.FLYING, pos=None, stale=()):
     key = g.keys.status(i)
-    g._on_status(SimpleNamespace(payload=encode(_status(i, phase, stale)), key_expr=key))
+    g.on_status(key, encode(_status(i, phase, stale)))
     p = pos if pos is not None else (DESIGN["reference"][i - 1][0] * 4,
                                      DESIGN["reference"][i - 1][1] * 4, 3.0)
     st = AgentState(i, 1, time.time(), p, (0.0, 0.0, 0.0), 1)
-    g._on_state(SimpleNamespace(payload=encode(st), key_expr=g.keys.state(i)))
+    g.on_state(g.keys.pose(i), encode(st))
     g.agents[i].alive = g.agents[i].seen_alive = True
 
 
@@ -132,8 +119,8 @@ def test_mission_runs_on_observations_and_a_lost_agent_lands_everyone(gcs):
 
 def test_mismatched_state_key_is_dropped(gcs):
     st = AgentState(2, 1, time.time(), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0)
-    gcs._on_state(SimpleNamespace(payload=encode(st), key_expr=gcs.keys.state(5)))
-    gcs._on_state(SimpleNamespace(payload=b"xx", key_expr=gcs.keys.state(5)))
+    gcs.on_state(gcs.keys.pose(5), encode(st))
+    gcs.on_state(gcs.keys.pose(5), b"xx")
     assert gcs.agents[2].state is None and gcs.drops.total == 2
 
 

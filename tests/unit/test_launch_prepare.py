@@ -107,11 +107,12 @@ def test_vehicle_ports_avoid_the_ephemeral_range():
 
 def test_agents_get_one_zenoh_worker_thread_and_a_lower_priority(monkeypatch):
     from swarmctl import launch
+    from swarmctl.bus.config import SMALL_RUNTIME, small_runtime_env
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
-    assert launch.agent_env() == {"ZENOH_RUNTIME": launch.AGENT_ZENOH_RUNTIME}
+    assert small_runtime_env() == {"ZENOH_RUNTIME": SMALL_RUNTIME}
     monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
-    assert launch.agent_env() == {}  # the user's choice wins
+    assert small_runtime_env() == {}  # the user's choice wins
     assert [launch.agent_nice(n) for n in (1, 8, 9, 49, 50, 100)] == [0, 0, 10, 10, 19, 19]
 
 

@@ -106,7 +106,7 @@ def test_waves_start_bounded_groups_and_wait_for_the_previous_one():
 def test_renice_lowers_every_thread_and_the_autogroup_of_a_child(tmp_path):
     import subprocess
 
-    from swarmctl.supervise import renice
+    from swarmctl.threads import renice
 
     code = "import threading, time; threading.Thread(target=time.sleep, args=(20,)).start(); " \
            "time.sleep(20)"
@@ -139,7 +139,7 @@ def test_supervisor_start_with_nice(tmp_path):
 def test_realtime_puts_every_thread_of_a_child_under_round_robin():
     import subprocess
 
-    from swarmctl.supervise import realtime, realtime_refusal
+    from swarmctl.threads import realtime, realtime_refusal
 
     code = "import threading, time; threading.Thread(target=time.sleep, args=(20,)).start(); " \
            "time.sleep(20)"

@@ -9,11 +9,12 @@ import time
 import pytest
 
 from swarmctl.bus.codec import AgentState, encode
+from swarmctl.bus.config import BusConfig
 from swarmctl.bus.errors import BusError
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.neighbours import subscribe_neighbours
-from swarmctl.bus.presence import AgentPresence, declare_alive
-from swarmctl.bus.session import BusConfig, open_session
+from swarmctl.bus.presence import AgentPresence
+from swarmctl.bus.session import open_bus
 from tests.helpers import free_tcp_port
 
 
@@ -22,33 +23,32 @@ def test_peers_with_a_hub_form_a_mesh_and_see_presence() -> None:
     hub = BusConfig(mode="peer", listen=(hub_ep,))
     peer = BusConfig(mode="peer", connect=(hub_ep,))
     keys = SwarmKeys("unit")
-    with open_session(hub), open_session(peer) as a, open_session(peer) as b:
-        token = declare_alive(a, keys.alive_agent(7))
+    with open_bus(hub), open_bus(peer) as a, open_bus(peer) as b:
+        token = a.token(keys.alive_agent(7))
         presence = AgentPresence(b, keys)
         ns = subscribe_neighbours(b, keys, [7])
         try:
             assert presence.wait_for([7], 10) == frozenset()
             deadline = time.monotonic() + 10
-            while ns.slots[0] is None and time.monotonic() < deadline:
+            while (ns.slots[0] is None or not ns.drops.total) and time.monotonic() < deadline:
                 a.put(keys.state(7), encode(AgentState(7, 1, time.time(), (1, 2, 3), (0, 0, 0))))
                 a.put(keys.state(7), b"\x00junk")
                 time.sleep(0.05)
             assert ns.slots[0] is not None and ns.slots[0][0].position == (1.0, 2.0, 3.0)
             assert ns.drops.total >= 1
-            token.undeclare()
+            token.close()
             deadline = time.monotonic() + 10
             while 7 in presence.alive and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert 7 not in presence.alive
         finally:
-            ns.close()
             presence.close()
 
 
 def test_peer_with_unreachable_endpoint_raises() -> None:
     cfg = BusConfig(mode="peer", connect=(f"tcp/127.0.0.1:{free_tcp_port()}",), connect_timeout=0.5)
     with pytest.raises(BusError, match="no Zenoh router or peer reachable"):
-        with open_session(cfg):
+        with open_bus(cfg):
             pass
 
 
@@ -56,7 +56,7 @@ def test_client_without_router_raises() -> None:
     cfg = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{free_tcp_port()}",),
                     connect_timeout=0.5)
     with pytest.raises(BusError):
-        with open_session(cfg):
+        with open_bus(cfg):
             pass
 
 
@@ -80,16 +80,14 @@ def test_bus_config_round_trip_and_default_listen() -> None:
 
 
 def test_router_and_clients_deliver_and_gcs_presence() -> None:
-    from swarmctl.bus.presence import gcs_alive
-
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = SwarmKeys("unit")
     client = BusConfig(mode="client", connect=(ep,))
-    with open_session(BusConfig(mode="router", listen=(ep,))), open_session(client) as gcs, \
-            open_session(client) as agent:
+    with open_bus(BusConfig(mode="router", listen=(ep,))), open_bus(client) as gcs, \
+            open_bus(client) as agent:
         assert client.listen_endpoints == ()
-        assert not gcs_alive(agent, keys, timeout=0.3)
-        token = declare_alive(gcs, keys.alive_gcs)
+        assert not agent.present(keys.alive_gcs, timeout=0.3)
+        token = gcs.token(keys.alive_gcs)
         ns = subscribe_neighbours(agent, keys, [3])
         try:
             deadline = time.monotonic() + 10
@@ -97,17 +95,16 @@ def test_router_and_clients_deliver_and_gcs_presence() -> None:
                 gcs.put(keys.state(3), encode(AgentState(3, 1, time.time(), (0, 0, 1), (0, 0, 0))))
                 time.sleep(0.05)
             assert ns.slots[0] is not None
-            assert gcs_alive(agent, keys, timeout=2.0)
+            assert agent.present(keys.alive_gcs, timeout=2.0)
         finally:
-            ns.close()
-            token.undeclare()
+            token.close()
 
 
 def test_polled_neighbours_fill_only_when_drained_and_wait_fresh_polls() -> None:
     hub_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = SwarmKeys("unit")
-    with open_session(BusConfig(mode="peer", listen=(hub_ep,))) as a, \
-            open_session(BusConfig(mode="peer", connect=(hub_ep,))) as b:
+    with open_bus(BusConfig(mode="peer", listen=(hub_ep,))) as a, \
+            open_bus(BusConfig(mode="peer", connect=(hub_ep,))) as b:
         ns = subscribe_neighbours(b, keys, [4, 9], polled=True)
         try:
             t = time.time()
@@ -142,7 +139,7 @@ def test_polled_neighbours_fill_only_when_drained_and_wait_fresh_polls() -> None
             assert not ns.wait_fresh(later + 1.0, 0.05)
             assert 0.04 <= time.monotonic() - start < 1.0
         finally:
-            ns.close()
+            pass
 
 
 def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> None:
@@ -157,9 +154,9 @@ def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> N
     assert setting(BusConfig(**fast), "transport/unicast/lowlatency") is True
     assert setting(BusConfig(**fast), "transport/unicast/qos/enabled") is False
     assert setting(BusConfig(mode="peer"), "transport/unicast/lowlatency") is False
-    with open_session(BusConfig(mode="router", listen=(router_ep,))) as router, \
-            open_session(BusConfig(listen=(peer_ep,), connect=(router_ep,), **fast)) as a, \
-            open_session(BusConfig(listen=(), connect=(router_ep, peer_ep), **fast)) as b:
+    with open_bus(BusConfig(mode="router", listen=(router_ep,))) as router, \
+            open_bus(BusConfig(listen=(peer_ep,), connect=(router_ep,), **fast)) as a, \
+            open_bus(BusConfig(listen=(), connect=(router_ep, peer_ep), **fast)) as b:
         at_b = subscribe_neighbours(b, keys, [1], polled=True)
         at_router = subscribe_neighbours(router, keys, [1], polled=True)
         at_a = subscribe_neighbours(a, keys, [2], polled=True)  # the other way: router -> peer
@@ -178,9 +175,7 @@ def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> N
             assert at_b.slots[0][0].position == (1.0, 2.0, 3.0)
             assert at_a.slots[0][0].position == (4.0, 5.0, 6.0)
         finally:
-            for ns in (at_a, at_b, at_router):
-                ns.close()
-
+            pass
 
 
 
@@ -194,13 +189,12 @@ class _Ring:
     def next_tick(self, t: float) -> None:
         self.t, self.empty, self.given = t, 0, False
 
-    def try_recv(self):
+    def take(self):
         if self.given or self.empty < self.every:
             self.empty += 1
             return None
         self.given = True
-        payload = encode(AgentState(self.nid, 1, self.t, (0, 0, 0), (0, 0, 0)))
-        return type("Sample", (), {"payload": payload})()
+        return "key", encode(AgentState(self.nid, 1, self.t, (0, 0, 0), (0, 0, 0)))
 
 
 def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
@@ -208,7 +202,7 @@ def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
 
     ns = NeighbourStates([5])
     ring = _Ring(5)
-    ns._rings.append((0, ring))
+    ns.add_ring(0, ring)
     ns.expect = 0.004
 
     def ticks(first: int, last: int) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 
-from swarmctl.agent import CSV_FIXED, TickLog
+from swarmctl.agent.records import CSV_FIXED, TickLog
 
 
 def _row(k: int, ages) -> tuple:

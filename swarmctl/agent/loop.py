@@ -1,0 +1,161 @@
+"""The agent's control loop: ticks aligned to k * period on the shared clock, around the step
+function of swarmctl/agent/tick.py.
+
+Each tick: wake at k * period -> read telemetry and the GCS's messages -> publish the own state
+-> wait (bounded: half a period) for every neighbour's state of this tick -> step -> send the
+setpoint -> record. A tick that starts over a period late is skipped, not run late (the host was
+busy; catching up would send stale decisions), and counted in ``overruns``.
+
+Time comes from an injected ``Clock`` (wall time for tick alignment and stamps, a perf counter for
+latencies, sleep), so tests drive the loop with a fake clock, bus and vehicle.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from swarmctl.agent.records import TickLog
+from swarmctl.agent.scheduling import RealtimeLevels
+from swarmctl.agent.tick import Controller, TickInput
+from swarmctl.control import tick_index
+
+
+class Clock(Protocol):
+    def time(self) -> float: ...  # the shared wall clock (tick alignment, stamps)
+    def perf(self) -> float: ...  # a monotonic high-resolution clock (latencies)
+    def sleep(self, seconds: float) -> None: ...
+
+
+class SystemClock:
+    """The process's clocks: wall time (shared with the other hosts via NTP), perf counter."""
+
+    def __init__(self) -> None:
+        self.time, self.perf, self.sleep = _time.time, _time.perf_counter, _time.sleep
+
+
+class VehiclePort(Protocol):
+    """What the loop needs of swarmctl.link.vehicle.Vehicle."""
+
+    position: tuple[float, float, float] | None
+    position_time: float
+
+    def poll(self) -> int: ...
+    def send_velocity(self, vx: float, vy: float, vz: float) -> bool: ...
+
+
+class NeighbourPort(Protocol):
+    """What the loop needs of swarmctl.bus.neighbours.NeighbourStates."""
+
+    slots: list
+
+    def wait_fresh(self, t_min: float, timeout: float,
+                   give_up_before: float = float("-inf")) -> bool: ...
+
+
+@dataclass
+class LoopStats:
+    """The loop's own measurements (the controller counts the control-law events)."""
+
+    overruns: int = 0
+    latency_last: float = 0.0
+    latency_window: float = 0.0  # max since the last status
+    # bounded (an hour at 50 Hz): the exit summary's percentiles without unbounded growth
+    latencies: deque = field(default_factory=lambda: deque(maxlen=180_000))
+    lateness: deque = field(default_factory=lambda: deque(maxlen=180_000))
+
+
+@dataclass
+class ControlLoop:
+    """Runs ticks until the controller stops flying (land / exit / LAND mode) or ``stopped()``.
+
+    ``drain()`` hands the GCS's waiting messages to the controller; ``publish(t, pose)`` sends
+    the own state stamped t (also on the pose key when ``pose``); ``status()`` is called every
+    tick and decides itself whether a status is due (True: one went out, rows are flushed)."""
+
+    controller: Controller
+    clock: Clock
+    vehicle: VehiclePort
+    neighbours: NeighbourPort
+    publish: Callable[[float, bool], None]
+    drain: Callable[[], None]
+    status: Callable[[], bool]
+    stopped: Callable[[], bool]
+    log: Callable[[str], None]
+    records: TickLog
+    realtime: RealtimeLevels
+    pose_every: int = 1
+    stats: LoopStats = field(default_factory=LoopStats)
+
+    def run(self) -> str:
+        """Fly; returns why it ended: 'land', 'exit' or 'stop'."""
+        P = self.controller.period
+        clock = self.clock
+        k = tick_index(clock.time(), P)
+        while True:
+            t_k = k * P
+            delay = t_k - clock.time()
+            if delay > 0:
+                clock.sleep(delay)
+            start = clock.time()
+            late = start - t_k
+            self.realtime.tick_started(k, late, P, self.neighbours.slots)
+            self.controller.overload_flag = self.realtime.overload_flag
+            if late > P:
+                self.stats.overruns += 1
+                k = tick_index(start, P)
+                continue
+            if self.stopped():
+                return "stop"
+            ended = self.tick(k, t_k, late)
+            if ended:
+                return ended
+            k += 1
+
+    def tick(self, k: int, t_k: float, late: float) -> str | None:
+        """One tick at t_k = k * period; returns why flying ended, or None."""
+        ctl, clock, v = self.controller, self.clock, self.vehicle
+        v.poll()
+        self.drain()
+        if ctl.stop_flying:
+            return "land" if ctl.land_requested else "exit"
+        own = v.position
+        self.publish(t_k, k % self.pose_every == 0)
+        published = clock.time() - t_k
+        self.realtime.computing()
+        half = ctl.period / 2
+        self.neighbours.wait_fresh(t_k - half, t_k + half - clock.time(),
+                                   give_up_before=t_k - ctl.stale_after)
+        snapshot = list(self.neighbours.slots)
+        d = ctl.step(TickInput(t_k, k, clock.time(), own, v.position_time, snapshot))
+        for event in d.events:
+            self.log(event)
+        if d.land:
+            return "land"
+        v.send_velocity(*d.v)
+        sent = clock.perf()
+        sent_wall = clock.time() - t_k
+        latency = self._latency(sent, snapshot)
+        self.stats.lateness.append(late)
+        self.records.add((t_k, k, own or (0.0, 0.0, 0.0), d.v, d.mode_seq, d.hold,
+                          d.speed_clipped, d.fence_clipped, latency, late, published, sent_wall,
+                          d.ages))
+        if self.status():
+            self.records.flush()  # readers (GCS, tests) see rows within one status period
+        self.realtime.publishing()  # the next tick starts at the higher level
+        return None
+
+    def _latency(self, sent: float, snapshot: list) -> float:
+        """Newest neighbour state received -> setpoint sent (NaN: no neighbour state yet)."""
+        newest = max((sl[1] for sl in snapshot if sl is not None), default=None)
+        if newest is None:
+            return float("nan")
+        latency = sent - newest
+        s = self.stats
+        s.latency_last = latency
+        s.latency_window = max(s.latency_window, latency)
+        s.latencies.append(latency)
+        return latency

@@ -1,0 +1,67 @@
+"""What an agent writes to its run directory: agent-<id>.log (events) and agent-<id>.csv (ticks)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
+             "speed_clip", "fence_clip", "latency", "lateness", "published", "sent")
+CLIPPING_NOTE = "per-agent clipping distorts the shape"
+
+
+class EventLog:
+    """agent-<id>.log: one line per event, flushed at once (a crash keeps what happened)."""
+
+    def __init__(self, path: Path, agent_id: int) -> None:
+        self._file = path.open("a", buffering=1)
+        self._id = agent_id
+
+    def __call__(self, text: str) -> None:
+        now = time.time()  # one reading for both parts of the stamp
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now))
+        self._file.write(f"{stamp}.{int(now % 1 * 1000):03d}Z agent {self._id}: {text}\n")
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class TickLog:
+    """agent-<id>.csv: one row per flown tick (columns CSV_FIXED, then age_<j> per neighbour).
+
+    Rows are kept as numbers and written in batches (``flush``, at every status and on close):
+    in a crowded host every wake-up starts with cold caches, and formatting in a batch runs warm
+    code instead of cold code every tick. Readers see each row within one status period, and a
+    stop loses none (``close``).
+    """
+
+    def __init__(self, path: Path, neighbour_ids: tuple[int, ...]) -> None:
+        self._file = path.open("w", buffering=1 << 16)
+        self._file.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in neighbour_ids)) + "\n")
+        self._rows: list[tuple] = []
+        # one tuple a tick: (t, k, own, v_cmd, mode seq, hold, speed clip, fence clip,
+        # latency, lateness, published, sent, ages)
+        self.add = self._rows.append
+
+    def flush(self) -> None:
+        rows = self._rows[:]
+        self._rows.clear()  # in place: `add` is this list's append
+        self._file.write("".join(
+            f"{t:.3f},{k},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
+            f"{seq},{hold:d},{sc:d},{fc:d},{lat:.6f},{late:.6f},{pub:.6f},{sent:.6f},"
+            + ",".join("" if a is None else f"{a:.4f}" for a in ages) + "\n"
+            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages in rows))
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
+
+
+def percentile(values, q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
+

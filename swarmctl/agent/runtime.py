@@ -1,0 +1,431 @@
+"""One agent process: bus + vehicle link + control law (``swarmctl agent SETTINGS.json``).
+
+Phases: connect bus and vehicle -> wait for the neighbours' liveliness tokens (bounded) -> take off
+-> fly (swarmctl/agent/loop.py) -> land on command -> exit. The agent receives only its own row of
+the design (never the swarm's matrices); see docs/agent.md. Everything opened here is closed by
+one ExitStack, newest first, whatever way the run ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from swarmctl.agent.loop import ControlLoop, LoopStats, SystemClock
+from swarmctl.agent.records import CLIPPING_NOTE, EventLog, TickLog, percentile
+from swarmctl.agent.scheduling import RealtimeLevels, lower_priority
+from swarmctl.agent.settings import AgentError, AgentSettings
+from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Controller
+from swarmctl.bus.codec import (
+    AgentState,
+    AgentStatus,
+    Command,
+    DecodeError,
+    Phase,
+    decode_command,
+    decode_mode,
+    encode_state,
+    encode_status,
+)
+from swarmctl.bus.keys import SwarmKeys
+from swarmctl.bus.neighbours import NeighbourStates
+from swarmctl.bus.presence import AgentPresence
+from swarmctl.bus.session import Bus, connect
+from swarmctl.errors import SwarmctlError
+from swarmctl.link.errors import LinkError
+from swarmctl.link.vehicle import Vehicle
+
+
+class _Stop(Exception):
+    """Raised inside bounded waits when SIGTERM/SIGINT asked the agent to stop."""
+
+
+def run_agent(settings: AgentSettings) -> int:
+    """Run one agent until it has landed or is told to stop; returns the exit code."""
+    try:
+        runtime = AgentRuntime(settings)
+    except OSError as exc:
+        raise AgentError(f"agent {settings.id}: cannot write its records in run_dir "
+                         f"{settings.run_dir!r}: {exc.strerror}; pass a writable --run-dir"
+                         ) from exc
+    return runtime.run()
+
+
+class AgentRuntime:
+    """The agent's lifecycle; the control law is ``self.ctl``, the tick loop ``ControlLoop``."""
+
+    def __init__(self, settings: AgentSettings) -> None:
+        s = self.s = settings
+        self.keys = SwarmKeys(s.swarm)
+        self.run_dir = Path(s.run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.log = EventLog(self.run_dir / f"agent-{s.id}.log", s.id)
+        self.stop = threading.Event()
+        self.phase = Phase.CONNECTING
+        self.mode_inbox: deque = deque()
+        self.cmd_inbox: deque = deque()
+        self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
+        self.ctl = Controller(s.row, s.h, s.dimension, s.control_period, s.stale_after,
+                              s.limits(), Command.FLY if s.initial_command == "fly"
+                              else Command.HOLD)
+        self.realtime = RealtimeLevels(round(1.0 / s.control_period), self.log, s.nice)
+        self.loop: ControlLoop | None = None
+        self.seq = self.status_seq = 0
+        self.vehicle: Vehicle | None = None
+        self.bus: Bus | None = None
+        self.neighbours: NeighbourStates | None = None
+        self._next_status = 0.0
+        self._last_pose = float("-inf")
+        self.startup: dict[str, float | None] = {}
+
+    # ---------------------------------------------------------------- lifecycle
+    def run(self) -> int:
+        sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
+        if self.s.nice:  # leave the shared emulator / GCS their CPU on a crowded host
+            self.log(f"priority lowered: {lower_priority(self.s.nice)}")
+        self._install_signals()
+        self.startup["process_age_at_run"] = process_age()
+        with contextlib.ExitStack() as closing:
+            closing.callback(self.log.close)  # the log outlives everything else
+            try:
+                self._fly_mission(closing)
+            except _Stop:
+                self.log(f"stop requested (signal) during {self.phase.name}")
+                self.phase = Phase.STOPPED
+            except SwarmctlError as exc:
+                self.phase = Phase.FAILED
+                self.log(f"error: {exc}")
+                raise
+            except Exception as exc:
+                self.phase = Phase.FAILED
+                self.log(f"crash: {exc!r}")
+                raise
+            finally:
+                self._finish()  # before the bus and the link close
+        return 0
+
+    def _fly_mission(self, closing: contextlib.ExitStack) -> None:
+        t0 = time.perf_counter()
+        self._open_bus(closing)
+        self._status()
+        self._connect_vehicle(closing)
+        self._query_current_mode()
+        self._drain_inboxes()
+        self.startup["ready"] = time.perf_counter() - t0
+        self._wait_neighbours()
+        if self.s.realtime:  # flight on: the control tick must not queue behind others
+            self.realtime.start(self.s.realtime)
+        self._takeoff()
+        records = closing.enter_context(contextlib.closing(
+            TickLog(self.run_dir / f"agent-{self.s.id}.csv", self.s.row.neighbours)))
+        ended = self._fly(records)
+        if ended in ("land", "exit"):
+            self._land()
+        else:
+            self.log("stop requested (signal): zero-velocity setpoint, leaving the vehicle "
+                     "to its autopilot")
+            self.vehicle.send_velocity(0.0, 0.0, 0.0)
+            self.phase = Phase.STOPPED
+
+    def _install_signals(self) -> None:
+        def handler(signum, frame) -> None:
+            self.stop.set()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def _check_stop(self) -> None:
+        if self.stop.is_set():
+            raise _Stop()
+
+    def _finish(self) -> None:
+        """Last status, summary file, log line (runs before the bus and link close)."""
+        with contextlib.suppress(Exception):
+            self._status()
+        summary = self.summary()
+        with contextlib.suppress(OSError):
+            (self.run_dir / f"agent-{self.s.id}.summary.json").write_text(
+                json.dumps(summary, indent=1) + "\n")
+        self.log(f"exit: phase {summary['phase']}, {summary['ticks']} ticks, latency p50/p99 "
+                 f"{_ms(summary['latency_p50'])}/{_ms(summary['latency_p99'])} ms, "
+                 f"{summary['overruns']} overruns, {summary['dropped']} dropped payloads")
+
+    # ---------------------------------------------------------------- bus
+    def _open_bus(self, closing: contextlib.ExitStack) -> None:
+        t0 = time.perf_counter()
+        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}")
+        closing.callback(bus.close)
+        self.startup["session_open"] = time.perf_counter() - t0
+        keys, i = self.keys, self.s.id
+        self.state_pub = bus.publisher(keys.state(i), express=True)
+        self.status_pub = bus.publisher(keys.status(i))
+        self.pose_pub = bus.publisher(keys.pose(i))
+        # polled rings: no Python thread wakes per neighbour sample (docs/bus.md)
+        self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(bus, keys, polled=True)
+        bus.subscribe(keys.mode, self._on_mode)
+        bus.subscribe(keys.cmd_all, self._on_command)
+        bus.subscribe(keys.agent_cmd(i), self._on_command)
+        bus.token(keys.alive_agent(i))
+        self.log(f"bus {self.s.bus.mode} open in {self.startup['session_open'] * 1e3:.1f} ms, "
+                 f"neighbours {list(self.s.row.neighbours)}")
+
+    def _on_mode(self, _key: str, payload: bytes) -> None:
+        try:
+            self.mode_inbox.append(decode_mode(payload))
+        except DecodeError as exc:
+            self.bus_drops += 1
+            self.log(f"dropped a malformed mode payload: {exc}")
+
+    def _on_command(self, _key: str, payload: bytes) -> None:
+        try:
+            self.cmd_inbox.append(decode_command(payload))
+        except DecodeError as exc:
+            self.bus_drops += 1
+            self.log(f"dropped a malformed command payload: {exc}")
+
+    def _query_current_mode(self) -> None:
+        try:
+            replies = self.bus.query(self.keys.mode, timeout=self.s.mode_query_timeout)
+        except Exception as exc:  # no GCS yet is normal (the swarm may start before it)
+            self.log(f"no current mode available ({exc!r}); starting with "
+                     f"{self.s.initial_command!r}")
+            return
+        for payload in replies:
+            try:
+                mode = decode_mode(payload)
+            except DecodeError as exc:
+                self.bus_drops += 1
+                self.log(f"dropped a malformed current-mode reply: {exc}")
+                continue
+            self.mode_inbox.append(mode)
+            self.log(f"current mode from the GCS: {mode.name!r} seq {mode.seq}")
+
+    def _drain_inboxes(self) -> None:
+        while self.mode_inbox:
+            said = self.ctl.offer_mode(self.mode_inbox.popleft())
+            if said:
+                self.log(said)
+        while self.cmd_inbox:
+            said = self.ctl.offer_command(self.cmd_inbox.popleft())
+            if said:
+                self.log(said)
+
+    def _wait_neighbours(self) -> None:
+        self.phase = Phase.WAITING_NEIGHBOURS
+        presence = AgentPresence(self.bus, self.keys)
+        try:
+            start = time.monotonic()
+            deadline = start + self.s.neighbour_wait
+            next_report = start + 5.0
+            missing = frozenset(self.s.row.neighbours)
+            while missing and time.monotonic() < deadline:
+                self._check_stop()
+                missing = presence.wait_for(self.s.row.neighbours, 0.25)
+                self.ctl.stale_now = tuple(sorted(missing))  # reported in the status meanwhile
+                self._maybe_status()
+                if missing and time.monotonic() >= next_report:
+                    next_report += 5.0
+                    self.log(f"still waiting for neighbour(s) {sorted(missing)} "
+                             f"({time.monotonic() - start:.0f} s of {self.s.neighbour_wait:g})")
+            self.ctl.stale_now = ()
+            if missing:
+                raise AgentError(
+                    f"agent {self.s.id}: neighbour(s) {sorted(missing)} not present on swarm "
+                    f"{self.s.swarm!r} after {self.s.neighbour_wait:g} s; start those agents on "
+                    "the same bus (or raise neighbour_wait)")
+            self.log("all neighbours present")
+        finally:
+            presence.close()
+
+    def _publish_state(self, t: float, pose: bool | None = None) -> None:
+        """Own state to the neighbours; every pose_period also on the pose key (the GCS).
+        `pose` None: when pose_period has passed; in flight the loop passes tick-aligned
+        decisions, so every agent's pose is sampled on the same tick (consistent shape error)."""
+        v = self.vehicle
+        p = v.position
+        if p is None:
+            return
+        self.seq += 1
+        payload = encode_state(AgentState(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags))
+        self.state_pub.put(payload)
+        if pose is None:
+            pose = t - self._last_pose >= self.s.pose_period
+        if pose:
+            self._last_pose = t
+            self.pose_pub.put(payload)
+
+    # ---------------------------------------------------------------- status
+    def _maybe_status(self) -> bool:
+        if time.monotonic() < self._next_status:
+            return False
+        self._status()
+        return True
+
+    def _status(self) -> None:
+        self._next_status = time.monotonic() + self.s.status_period
+        if self.bus is None:
+            return
+        ctl, stats = self.ctl, self._stats()
+        self.status_seq += 1
+        phase = self.phase
+        if phase in (Phase.FLYING, Phase.HOLD):
+            phase = Phase.HOLD if ctl.holding else Phase.FLYING
+        status = AgentStatus(
+            self.s.id, self.status_seq, time.time(), phase, ctl.schedule.active.seq,
+            ctl.ticks, ctl.speed_clips, ctl.fence_clips, ctl.stale_ticks, self.dropped(),
+            stats.overruns, stats.latency_last, stats.latency_window, ctl.stale_now,
+            "; ".join(self._status_notes()))
+        stats.latency_window = 0.0
+        self.status_pub.put(encode_status(status))
+
+    def _status_notes(self) -> list[str]:
+        ctl, notes = self.ctl, []
+        if ctl.speed_clips or ctl.fence_clips:
+            notes.append(f"{CLIPPING_NOTE} (speed {ctl.speed_clips}, fence "
+                         f"{ctl.fence_clips} clipped ticks)")
+        v = self.vehicle
+        if self.phase in (Phase.FLYING, Phase.HOLD) and v is not None and \
+                v.heartbeat_age() > 3.0:
+            notes.append(f"vehicle link lost ({v.heartbeat_age():.0f} s without heartbeat)")
+        if ctl.stale_now:
+            notes.append(f"hold: neighbour(s) {list(ctl.stale_now)} stale > "
+                         f"{self.s.stale_after:g} s")
+        return notes
+
+    def _stats(self) -> LoopStats:
+        return self.loop.stats if self.loop is not None else LoopStats()
+
+    def dropped(self) -> int:
+        drops = self.bus_drops + self.ctl.foreign_modes
+        return drops + (self.neighbours.drops.total if self.neighbours else 0)
+
+    # ---------------------------------------------------------------- vehicle
+    def _connect_vehicle(self, closing: contextlib.ExitStack) -> None:
+        self.vehicle = v = Vehicle(self.s.vehicle, self.s.origin, self.s.shared_origin)
+        closing.callback(v.close)
+        v.wait_heartbeat()
+        rates = v.request_telemetry(1.0 / self.s.control_period)
+        v.wait_until(lambda: v.position is not None, self.s.vehicle.heartbeat_timeout,
+                     "a first position")
+        try:  # landed state tells a fresh start from a take-over in flight (agent restarted)
+            v.wait_until(lambda: v.landed_state is not None, 1.5, "EXTENDED_SYS_STATE")
+        except LinkError:
+            self.log("no EXTENDED_SYS_STATE from the vehicle: assuming it is on the ground")
+        self.log(f"vehicle {self.s.vehicle.url} ({self.s.vehicle.flavour}) up, home "
+                 f"{_fmt(v.home)}, telemetry rate requests {rates}")
+
+    def _during_wait(self) -> None:
+        self._check_stop()
+        self._publish_state(time.time())
+        self._drain_inboxes()
+        self._maybe_status()
+
+    def _takeoff(self) -> None:
+        self.phase = Phase.TAKEOFF
+        self.ctl.flags = AIRBORNE
+        v, target = self.vehicle, self.s.altitude
+        home_z = v.home[2] if v.home else 0.0
+        stream = lambda: (v.send_velocity(0.0, 0.0, 0.0), self._during_wait())
+
+        def climb() -> None:
+            vz = max(-1.0, min(self.s.max_speed, 1.5 * (target - v.position[2])))
+            v.send_velocity(0.0, 0.0, vz)
+            self._during_wait()
+
+        climbed = lambda: v.position[2] >= target - 0.5
+        airborne = v.armed and not v.on_ground() and v.landed_state is not None
+        if airborne:  # a restarted agent over a flying vehicle: take over, do not take off
+            self.log(f"vehicle already airborne at {_fmt(v.position)}: taking over in flight")
+            v.set_offboard(during=stream)
+            v.wait_until(climbed, self.s.takeoff_timeout, f"the climb to {target:g} m",
+                         during=climb, step=0.05)
+        elif self.s.vehicle.flavour == "px4":
+            for _ in range(10):  # PX4 accepts OFFBOARD only while setpoints stream
+                v.send_velocity(0.0, 0.0, 0.0)
+                time.sleep(0.02)
+            v.set_offboard(during=stream)
+            v.arm(during=stream)
+            v.wait_until(climbed, self.s.takeoff_timeout, f"the climb to {target:g} m",
+                         during=climb, step=0.05)
+        else:
+            v.set_offboard(during=self._during_wait)
+            v.arm(during=self._during_wait)
+            v.takeoff(target - home_z, during=self._during_wait)
+            v.wait_until(climbed, self.s.takeoff_timeout, f"the take-off to {target:g} m",
+                         during=self._during_wait)
+        self.log(f"airborne at {_fmt(v.position)}")
+
+    def _fly(self, records: TickLog) -> str:
+        s = self.s
+        self.phase = Phase.FLYING
+        self.log(f"flying: period {s.control_period:g} s, mode "
+                 f"{self.ctl.schedule.active.name!r}")
+        self.loop = ControlLoop(
+            controller=self.ctl, clock=SystemClock(), vehicle=self.vehicle,
+            neighbours=self.neighbours, publish=self._publish_state,
+            drain=self._drain_inboxes, status=self._maybe_status, stopped=self.stop.is_set,
+            log=self.log, records=records, realtime=self.realtime,
+            pose_every=max(1, round(s.pose_period / s.control_period)))
+        return self.loop.run()
+
+    def _land(self) -> None:
+        self.phase = Phase.LANDING
+        self.ctl.flags = LANDING_FLAGS
+        self.log(f"landing at {_fmt(self.vehicle.position)}")
+        self._status()
+        self.vehicle.land(during=self._during_wait)
+        self.vehicle.wait_until(self.vehicle.on_ground, self.s.land_timeout, "touch-down",
+                                during=self._during_wait)
+        self.phase = Phase.LANDED
+        self.ctl.flags = 0
+        self.log("landed")
+        self._status()
+
+    # ---------------------------------------------------------------- summary
+    def summary(self) -> dict[str, Any]:
+        stats, ctl = self._stats(), self.ctl
+        lat, late = stats.latencies, stats.lateness
+        return {
+            "id": self.s.id,
+            "phase": self.phase.name,
+            "ticks": ctl.ticks,
+            "overruns": stats.overruns,
+            "speed_clips": ctl.speed_clips,
+            "fence_clips": ctl.fence_clips,
+            "stale_ticks": ctl.stale_ticks,
+            "dropped": self.dropped(),
+            "drop_reasons": dict(self.neighbours.drops.reasons) if self.neighbours else {},
+            "latency_p50": percentile(lat, 0.5),
+            "latency_p99": percentile(lat, 0.99),
+            "latency_max": max(lat) if lat else None,
+            "lateness_p50": percentile(late, 0.5),
+            "lateness_p99": percentile(late, 0.99),
+            "setpoints_sent": self.vehicle.setpoints_sent if self.vehicle else 0,
+            "startup": self.startup,
+        }
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (from /proc; None elsewhere): start-up cost."""
+    try:
+        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _fmt(p) -> str:
+    return "none" if p is None else "(" + ", ".join(f"{x:.2f}" for x in p) + ")"
+
+
+def _ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.2f}"
