@@ -111,11 +111,14 @@ class RealtimeLevels:
         said = realtime(os.getpid(), priority)
         self.log(f"scheduling: {said}")
         if said.startswith("SCHED_RR"):
-            self._engage()
+            self.engage()
 
-    def _engage(self) -> None:
+    def engage(self, publish_first: bool = True) -> None:
+        """Real time is in effect: watch the ticks (and run them on the PublishFirst levels)."""
         self.on = True
         self.watch = OverloadWatch(self.per_second)
+        if not publish_first:
+            return
         try:
             self.first = PublishFirst(os.sched_getparam(0).sched_priority)
             self.log(f"publish-first: state out at priority {self.first.high.sched_priority}, "
@@ -129,7 +132,7 @@ class RealtimeLevels:
         """Account for the start of tick k, `late` s after its time."""
         if self.watch is None:
             if k % self.per_second == 0 and self._set_from_outside():
-                self._engage()
+                self.engage()
             return
         why = self.watch.tick(late, period) or _overloaded_neighbour(neighbours)
         if why:
