@@ -74,9 +74,9 @@ def _ephemeral_range() -> tuple[int, int]:
 def _free_ports(count: int, kind: int, seed: int | None = None) -> list[int]:
     """`count` distinct ports of socket type `kind` free on 127.0.0.1 right now (held open until
     all are chosen), below the kernel's ephemeral range: the emulator and the Zenoh sessions
-    bind ephemeral ports while the agents start, and one of them taking a port chosen here
-    (released until its agent binds it) made that agent fail with "port already in use" (seen
-    at N = 50). Falls back to ephemeral ports if the low range is crowded."""
+    bind ephemeral ports while the agents start, and one of them could take a port chosen here
+    (released until its agent binds it): that agent would fail with "port already in use".
+    Falls back to ephemeral ports if the low range is crowded."""
     import random
 
     low, _ = _ephemeral_range()
@@ -247,8 +247,8 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     """Agent i's peer session in the neighbour mesh: it listens on its own port and connects to
     the GCS (the hub, a router) and to its neighbours with lower ids, gossip off. So there is
     exactly one link per edge of the formation graph (states go peer to peer, never through
-    the hub: the router forwarded 10 000 samples/s at 100 agents x 20 Hz, ~25 % of a core) and
-    none between agents that do not talk (the gossip mesh linked all N (N-1) / 2 pairs). Tools
+    the hub, which would forward N x rate samples a second) and none between agents that do not
+    talk (a gossip mesh links all N (N-1) / 2 pairs). Tools
     and the GCS reach every agent through the router; agents started earlier listen already
     (agents start in id order), a later one's link is retried by Zenoh in the background."""
     from swarmctl.bus.config import BusConfig
@@ -256,9 +256,8 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
     # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
-    # state itself: one thread wake-up less per state; at 100 x 20 Hz the agents' Zenoh threads
-    # fell from 54 to ~30 % of a core, their main threads rose 103 -> 116 %: ~10 % net); the
-    # link to the GCS falls back to the ordinary transport
+    # state itself: one thread wake-up less per state); the link to the GCS falls back to the
+    # ordinary transport
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
                      lowlatency=True)
@@ -268,17 +267,15 @@ def agent_nice(n: int) -> int:
     """CPU priority of the agents: with many more agents than cores, the one emulator process
     (every vehicle's telemetry and ACKs) and the GCS (the bus hub or router) must win the CPU,
     or take-off stalls on ACK time-outs. CFS weights: nice 0 = 1024, 10 = 110, 19 = 15, so
-    100 agents at 10 still outweigh the emulator 11:1 (seen: its ticks stalled for seconds while
-    100 agents took off); at 19 they weigh 1.5:1. Any user may lower their own priority; small
-    swarms keep 0."""
+    100 agents at 10 still outweigh the emulator 11:1; at 19 they weigh 1.5:1. Any user may
+    lower their own priority; small swarms keep 0."""
     return 0 if n <= 8 else 10 if n < 50 else 19
 
 
-REALTIME_FROM = 50  # agents: below this the ordinary scheduler keeps every latency under 2 ms
-# agent ticks per second per CPU that real-time scheduling may take on: an agent tick costs
-# ~0.65 ms of CPU at 100 agents (both its threads) plus ~0.12 ms of the emulator's, so 1000/s
-# keep ~80 % of a core busy; more real-time work than the CPUs can do starves every ordinary
-# process (at 100 x 50 Hz the GCS lost agents still waiting to take off: liveliness gone)
+REALTIME_FROM = 50  # agents: below this the ordinary scheduler keeps the latencies low
+# agent ticks per second per CPU that real-time scheduling may take on, with the CPU an agent
+# tick costs (docs/performance.md) about 80 % of a core: more real-time work than the CPUs can
+# do starves every ordinary process (the GCS, agents still starting)
 REALTIME_TICKS_PER_CPU = 1000
 
 
@@ -291,8 +288,7 @@ def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
     agent that cannot keep its ticks leaves real-time scheduling and its neighbours follow
     (agent.OverloadWatch). The emulator runs one level above the agents (its telemetry feeds
     all of them); the GCS stays an ordinary process below both (monitoring must never delay a
-    control tick: with the GCS above the agents, its burst of 100 poses every 0.2 s made 11 %
-    of those ticks late)."""
+    control tick, and the GCS receives every agent's pose in bursts)."""
     if choice not in ("auto", "on", "off"):
         raise LaunchError(f"--realtime {choice!r}: expected auto, on or off")
     fits = n * rate_hz <= REALTIME_TICKS_PER_CPU * (os.cpu_count() or 1)
@@ -491,7 +487,7 @@ class Launch:
     def _start_agents(self, client) -> None:
         """Start the agents in waves: the next wave once the previous one's liveliness tokens
         are up (its interpreters have imported and opened their sessions), so the imports
-        (~0.25 s of CPU each) never starve the emulator and the GCS; progress is shown."""
+        never starve the emulator and the GCS; progress is shown."""
         from swarmctl.bus.presence import AgentPresence
 
         n = self.plan.n
@@ -505,9 +501,9 @@ class Launch:
                 alive = presence.alive
                 now = time.monotonic()
                 for i in waves.due(now, alive):
-                    # imports at most at nice 10 (a nice-19 interpreter took 3.6 s to start
-                    # against 50 flying agents); the agent lowers itself to its settings'
-                    # nice (19 from 50 agents) before it opens its session
+                    # imports at most at nice 10 (a nice-19 interpreter starts slowly against
+                    # a flying swarm); the agent lowers itself to its settings' nice before it
+                    # opens its session
                     self.sup.start(f"agent-{i}", self.agent_args(i), env=small_runtime_env(),
                                    nice=min(10, agent_nice(n)))
                 if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
@@ -575,12 +571,9 @@ class Launch:
 
     def _agents_realtime(self) -> None:
         """Every agent under SCHED_RR, now that the whole swarm is airborne. Not earlier:
-        real-time agents in flight take the CPU from the ordinary processes still starting
-        (an interpreter's imports want ~1 s of CPU): at 100 agents x 50 Hz with agents going
-        real-time at their own take-off, the GCS lost an agent still starting (mission
-        aborted) in both runs with a patient overload watch; deferred to here, it completed
-        and the watch took the agents out of real-time within 3 s. Each agent sees
-        the change within a second and watches its ticks from then on (agent.OverloadWatch)."""
+        real-time agents in flight take the CPU from the ordinary processes still starting (an
+        interpreter's imports, the GCS watching their liveliness). Each agent sees the change
+        within a second and watches its ticks from then on (agent.scheduling.OverloadWatch)."""
         pids = [pid for name, pid in self.sup.pids().items() if name.startswith("agent-")]
         said = [realtime(pid, self.plan.realtime) for pid in pids]
         done = sum(x.startswith("SCHED_RR") for x in said)

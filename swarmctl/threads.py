@@ -23,7 +23,7 @@ def renice(pid: int, nice: int, group: bool = False) -> str:
     With autogroup scheduling (the Linux default on desktops and many servers) niceness ranks
     threads only inside one session's group, and every child the Supervisor starts is its own
     session: without the group's nice, N agents at nice 10 still get N full CPU shares against
-    the emulator's one (seen: the emulator starved for 20 s, MAVLink ACKs timed out).
+    the emulator's one (docs/performance.md).
     """
     done = []
     tids = thread_ids(pid)
@@ -52,15 +52,14 @@ def realtime(pid: int, priority: int) -> str:
     level, above every ordinary thread); threads it creates later inherit it. Returns what took
     effect, for the log; never raises (a thread may end meanwhile, the OS may refuse).
 
-    Why: 100 agents waking on the same tick on 2 cores queue behind each other's time slices
-    under the ordinary scheduler (CFS): measured at 100 x 20 Hz, ticks woke p99 43 ms late and
-    10 % of them missed a neighbour's state. Real-time threads run until they block, in
-    priority order, so each agent's short tick runs at once (p99 lateness 16 ms, latency p99
-    2 ms). Linux caps real-time threads at 95 % of the CPU (kernel.sched_rt_runtime_us), so a
-    runaway agent cannot lock the host; but more real-time work than the CPUs can do starves
-    every ordinary process (the GCS lost an agent's liveliness at 100 agents x 50 Hz), which is
-    why agents watch their own ticks (agent.OverloadWatch). `priority` 0 puts the threads back
-    under ordinary scheduling (their niceness is kept).
+    Why: many agents waking on the same tick on few cores queue behind each other's time slices
+    under the ordinary scheduler (CFS), and their ticks start late; real-time threads run until
+    they block, in priority order, so each agent's short tick runs at once (docs/performance.md).
+    Linux caps real-time threads at 95 % of the CPU (kernel.sched_rt_runtime_us), so a runaway
+    agent cannot lock the host; but more real-time work than the CPUs can do starves every
+    ordinary process, which is why agents watch their own ticks
+    (agent.scheduling.OverloadWatch). `priority` 0 puts the threads back under ordinary
+    scheduling (their niceness is kept).
     """
     tids = thread_ids(pid)
     policy = os.SCHED_RR if priority else os.SCHED_OTHER  # 0: back to ordinary (nice kept)

@@ -78,8 +78,8 @@ class RequestKind(enum.IntEnum):
 
 
 class AgentState(NamedTuple):
-    """Immutable like the other messages; a NamedTuple because every agent builds ~6 a tick
-    (0.7 us each, a frozen dataclass 1.9 us, measured)."""
+    """Immutable like the other messages; a NamedTuple because every agent builds several a
+    tick and a NamedTuple is much cheaper to build than a frozen dataclass."""
 
     id: int
     seq: int

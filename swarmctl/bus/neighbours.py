@@ -5,8 +5,8 @@ Two ways to receive (``subscribe(..., polled=...)``):
 * polled (the agent's default): each subscriber is a ring (``Bus.ring``) that Zenoh's own
   receive thread fills without touching Python; the control loop drains them (``poll``) while it
   waits for the tick's states (``wait_fresh`` sleeps in short, growing steps). No Python thread
-  wakes per sample: a callback subscriber costs a thread switch and a GIL hand-over per sample
-  (~50 us of CPU each, measured), which dominated the agents' CPU at 50-100 agents.
+  wakes per sample: a callback subscriber costs a thread switch and a GIL hand-over per sample,
+  which dominates an agent's CPU in a big swarm (docs/performance.md).
 * callbacks: Zenoh calls ``offer`` on a Python thread per subscriber and the callback that
   completes the set wakes the loop once per tick (lowest latency, highest CPU).
 
@@ -94,17 +94,16 @@ class NeighbourStates:
                    min_step: float = 0.001, max_step: float = 0.004) -> bool:
         """Wait (bounded) until every neighbour has a state sampled at or after t_min, except
         those never heard or silent since before `give_up_before` (a stale neighbour holds the
-        agent anyway; waiting for it cost ~10 polls a tick while a big swarm takes off).
+        agent anyway, and waiting for it costs polls every tick while a big swarm takes off).
 
         Polled mode: the first sleep is the usual time the set takes to complete (`expect`),
         later ones grow from min_step to max_step, so a tick costs one or two wake-ups when
         the neighbours are on time and few more when they are late. `expect` grows when the
         first look misses and shrinks by 10 % when it finds the set complete, as long as under
         10 % of first looks miss: a first look that always succeeds says nothing about how long
-        the states waited (measured: with a grow-only average they waited ~10 ms of a 20 ms
-        period at 8 agents, published -> setpoint p50 9.7 ms; with this 1.3 ms), while at 100
-        agents the states' arrival varies so much that probing earlier mostly misses (the
-        extra looks overloaded the host).
+        the states waited (a grow-only delay lets them wait most of a period), while in a big
+        swarm the states' arrival varies so much that probing earlier mostly misses, and the
+        extra looks overload the host (docs/performance.md).
         """
         self.need_t, self.give_up_before = t_min, give_up_before
         self.complete.clear()
@@ -118,8 +117,8 @@ class NeighbourStates:
             return self.complete.wait(timeout)
         start = time.monotonic()
         deadline = start + timeout
-        # each wake-up costs ~100 us of CPU in a crowded host's cold caches (measured at 100
-        # agents): sleep about the usual completion time at once rather than poll early
+        # a wake-up is expensive in a crowded host's cold caches: sleep about the usual
+        # completion time at once rather than poll early
         step, later = max(min_step, self.expect), min_step
         first = True
         while True:

@@ -85,7 +85,7 @@ class Vehicle:
             try:
                 if _one_frame(data) and self.mav.buf_len() == 0:
                     # the usual datagram (one whole frame): pymavlink's decode() without its
-                    # byte-wise parser: 12.2 us a message instead of 18.6 (warm, measured)
+                    # byte-wise parser, which costs half as much again per message
                     msgs = (self.mav.decode(bytearray(data)),)
                 else:
                     msgs = self.mav.parse_buffer(data) or ()
