@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("swarmctl.commands.sim", "run the MAVLink multicopter emulator"),
     "agent": ("swarmctl.commands.agent", "run one formation agent process"),
     "gcs": ("swarmctl.commands.gcs", "run the ground station process"),
+    "router": ("swarmctl.commands.router", "run the swarm's Zenoh router process"),
     "run": ("swarmctl.commands.run", "launch emulator, GCS and agents of a swarm"),
     "demo": ("swarmctl.commands.demo", "fly the paper's 8-agent demo mission and plot it"),
     "mode": ("swarmctl.commands.mode", "ask the ground station to switch the swarm's mode"),

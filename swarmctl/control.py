@@ -248,23 +248,52 @@ def stale_neighbours(
 ACTIVATION_EPS = 1e-6
 
 
+# Bounds on what a ground station can plausibly send: it numbers its modes one by one and
+# schedules them a fraction of a second ahead; its epoch is its start time.
+MAX_SEQ_JUMP = 1000
+MAX_ACTIVATION_AHEAD = 60.0  # s
+MAX_CLOCK_SKEW = 5.0  # s an epoch may lie ahead of this host's clock
+
+
+def _order(mode: Any) -> tuple[int, int]:
+    return getattr(mode, "epoch", 0), mode.seq
+
+
 class ModeSchedule:
-    """Which mode is active on a tick: the highest-seq mode whose activation time has come.
+    """Which mode is active on a tick: the newest mode, by (epoch, seq), whose activation time
+    has come.
 
     A mode with activation time t_a takes effect on the first tick at or after t_a on every agent,
-    so all agents switch on the same tick. Modes with a seq not newer than one already seen are
-    ignored (duplicates, replays, late joiners' query answers racing the publication).
+    so all agents switch on the same tick. Modes not newer than one already seen are ignored
+    (duplicates, replays, late joiners' query answers racing the publication); a newer epoch (a
+    restarted ground station) supersedes everything of the older ones, pending modes included.
     """
 
     def __init__(self, initial: Any) -> None:
         self.active = initial
         self.pending: list[Any] = []
-        self.newest_seq = getattr(initial, "seq", 0)
+        self.newest = _order(initial)
+
+    def implausible(self, mode: Any, now: float) -> str | None:
+        """Why `mode` cannot come from a working ground station (to be dropped and counted):
+        a sequence jump, an activation time or an epoch far beyond what a GCS sends."""
+        epoch, seq = _order(mode)
+        if epoch == self.newest[0] and seq > self.newest[1] + MAX_SEQ_JUMP:
+            return f"sequence number {seq} jumps more than {MAX_SEQ_JUMP} past {self.newest[1]}"
+        if mode.activate_at > now + MAX_ACTIVATION_AHEAD:
+            return (f"activation {mode.activate_at - now:.0f} s ahead (at most "
+                    f"{MAX_ACTIVATION_AHEAD:g})")
+        if epoch > now + MAX_CLOCK_SKEW:
+            return f"epoch {epoch} lies {epoch - now:.0f} s in the future"
+        return None
 
     def offer(self, mode: Any) -> bool:
-        if mode.seq <= self.newest_seq:
+        order = _order(mode)
+        if order <= self.newest:
             return False
-        self.newest_seq = mode.seq
+        if order[0] > self.newest[0]:
+            self.pending = []
+        self.newest = order
         self.pending.append(mode)
         return True
 
@@ -273,7 +302,7 @@ class ModeSchedule:
         due = [m for m in self.pending if m.activate_at <= tick_time + ACTIVATION_EPS]
         if not due:
             return False
-        newest = max(due, key=lambda m: m.seq)
-        self.pending = [m for m in self.pending if m.seq > newest.seq]
+        newest = max(due, key=_order)
+        self.pending = [m for m in self.pending if _order(m) > _order(newest)]
         self.active = newest
         return True

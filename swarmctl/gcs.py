@@ -49,9 +49,11 @@ from swarmctl.config.swarm import Mission, SwarmConfig
 from swarmctl.errors import SwarmctlError
 from swarmctl.mission import FLY, HOLD, LAND, MissionRunner, Observation, Transition
 from swarmctl.modes import FORM, Field, ModeBook, ModeError, activation_time
-from swarmctl.runrecord import RunRecorder
+from swarmctl.runrecord import RunRecorder, update_run_json
+from swarmctl.threads import hangup_with_parent
 
-AIRBORNE_PHASES = (Phase.FLYING, Phase.HOLD)
+AIRBORNE_PHASES = (Phase.FLYING, Phase.HOLD, Phase.VEHICLE_LOST)
+STALL = 1.0  # s between two GCS periods that means this process itself was not running
 DONE_PHASES = (Phase.LANDED, Phase.STOPPED, Phase.FAILED)
 _COMMANDS = {FLY: Command.FLY, HOLD: Command.HOLD, LAND: Command.LAND}
 
@@ -124,11 +126,16 @@ class GroundStation:
         self.lock = threading.RLock()
         self.stop = threading.Event()
         self.requests: queue.Queue = queue.Queue()
+        self.restarted = RunRecorder.has_events(self.options.run_dir)
         self.recorder = RunRecorder(self.options.run_dir)
         zero = tuple(tuple(0.0 for _ in range(self.m)) for _ in range(self.m))
-        # Until the mission starts: the zero field, fly (agents acquire the shape after take-off).
-        self.mode = ModeCommand(0, time.time(), 0.0, FORM, Command.FLY, zero,
-                                tuple(0.0 for _ in range(self.m)))
+        # Modes are ordered by (epoch, seq) on the agents: a restarted GCS is obeyed at once.
+        self.epoch = int(time.time())
+        # Until the mission starts: the zero field, fly (agents acquire the shape after take-off);
+        # a restarted GCS holds the swarm where it is (the mission it ran is not resumed).
+        self.mode = ModeCommand(0, time.time(), 0.0, FORM,
+                                Command.HOLD if self.restarted else Command.FLY, zero,
+                                tuple(0.0 for _ in range(self.m)), self.epoch)
         self.mode_field = Field(FORM, zero, self.mode.t)
         self.phase_kappa: float | None = None
         self.last_publish = 0.0
@@ -138,6 +145,8 @@ class GroundStation:
         self.landing = False
         self.landed = 0
         self.last_obs: Observation | None = None
+        self.last_tick = time.time()
+        self.orphaned = False
         # Bus traffic the GCS saw, by message kind (states are also sampled into states.csv).
         self._rings: list = []  # (Ring, handler), drained each period
         self.traffic = {"state": 0, "status": 0, "request": 0, "mode_query": 0, "alive": 0}
@@ -154,7 +163,7 @@ class GroundStation:
             now = time.time()
             at = activation_time(now, self.period, self.config.control.activation_margin)
             self.mode = ModeCommand(self.mode.seq + 1, now, at, f.name, _COMMANDS[command],
-                                    f.T, f.t)
+                                    f.T, f.t, self.epoch)
             self.mode_field = f
             self._publish_mode()
             self.recorder.event("mode", seq=self.mode.seq, name=f.name, command=command,
@@ -316,17 +325,16 @@ class GroundStation:
             done = st is not None and st.phase in DONE_PHASES
             if done or (v.seen_alive and not v.alive and self.landing):
                 landed += 1
-            gone = v.seen_alive and not v.alive
-            # Silence counts only in flight: while processes start on a loaded host statuses
-            # can pause for seconds; a dead process is caught by its liveliness token anyway.
-            silent = st is not None and not fresh and st.phase in AIRBORNE_PHASES
-            if (gone or silent) and not done and not self.landing:
-                if not v.lost:
-                    v.lost = True
-                    why = "liveliness token gone" if gone else (
-                        f"no status for {now - v.status_rx:.1f} s")
-                    self.recorder.event("lost", agent=v.id, reason=why)
-                    print(f"GCS: agent {v.id} lost ({why})", flush=True)
+            why = self._loss(v, now, fresh, done)
+            if why and not v.lost:
+                v.lost = True
+                self.recorder.event("lost", agent=v.id, reason=why)
+                print(f"GCS: agent {v.id} lost ({why})", flush=True)
+            elif v.lost and not why and fresh and v.alive:
+                v.lost = False  # its status resumed: it is back
+                self.recorder.event("recovered", agent=v.id)
+                print(f"GCS: agent {v.id} back", flush=True)
+            if v.lost:
                 lost.append(v.id)
             # stale neighbours are a flight event: before take-off they are agents of a later
             # start-up wave that do not exist yet
@@ -337,6 +345,59 @@ class GroundStation:
                 v.stale_reported = frozenset(st.stale)
         self.landed = landed
         return Observation(now, alive, len(self.agents), airborne, err, size, tuple(lost))
+
+    def _loss(self, v: AgentView, now: float, fresh: bool, done: bool) -> str | None:
+        """Why agent `v` counts as lost now, or None. Silence counts only in flight: while
+        processes start on a loaded host statuses can pause for seconds, and a dead process is
+        caught by its liveliness token anyway. Landed agents are not lost."""
+        st = v.status
+        if done or self.landing:
+            return None
+        if v.seen_alive and not v.alive:
+            return "liveliness token gone"
+        if st is not None and st.phase in AIRBORNE_PHASES and not fresh:
+            return f"no status for {now - v.status_rx:.1f} s"
+        if st is not None and st.phase == Phase.VEHICLE_LOST and fresh:
+            return "its vehicle link is lost"
+        return None
+
+    def _begin(self) -> None:
+        """Start the mission; a restarted GCS does not resume one it cannot know the state of:
+        it declares it aborted and holds the swarm (operators' commands work as usual)."""
+        if not self.restarted:
+            self.apply(self.runner.start(time.time()))
+            return
+        self.runner.aborted = True
+        self.manual = True
+        reason = ("the ground station restarted in this run: the mission is not resumed; the "
+                  "swarm holds until an operator's command (swarmctl mode / land)")
+        self.recorder.event("phase", previous=None, phase="manual-hold", reason=reason,
+                            abort=True)
+        print(f"GCS: {reason}", flush=True)
+
+    def _record_orphaned_end(self) -> None:
+        """The launcher died: nobody else will say in run.json how the run ended."""
+        down = sorted(i for i, v in self.agents.items()
+                      if v.status is not None and v.status.phase in DONE_PHASES)
+        up = sorted(set(self.agents) - set(down))
+        update_run_json(self.options.run_dir, state="stopped", outcome="launcher-died",
+                        reason=("the launcher died; the ground station landed the swarm: "
+                                + (f"agents {up} did not report landed" if up else
+                                   "every agent reported landed")),
+                        ended=time.time())
+
+    def _account_stall(self, now: float) -> None:
+        """A GCS that was not running (stopped, starved) for a while must not call the agents
+        silent for it: their statuses wait in its rings. Move the receive times on by the
+        stall, so silence is measured on time the GCS was actually listening."""
+        gap = now - self.last_tick
+        self.last_tick = now
+        if gap < STALL:
+            return
+        for v in self.agents.values():
+            v.status_rx += gap
+        self.recorder.event("stall", seconds=round(gap, 3))
+        print(f"GCS: this process did not run for {gap:.1f} s (stopped or starved)", flush=True)
 
     def summary(self) -> dict[str, Any]:
         now = time.time()
@@ -390,6 +451,11 @@ class GroundStation:
 
     def tick(self) -> bool:
         """One GCS period; False once the run is over."""
+        self._account_stall(time.time())
+        if self.orphaned and not self.landing:
+            self.recorder.event("orphaned", reason="the launcher is gone (SIGHUP)")
+            print("GCS: the launcher is gone: landing the swarm", flush=True)
+            self.land("the launcher is gone")
         self.drain()
         now = time.time()
         obs = self.observe(now)
@@ -404,10 +470,10 @@ class GroundStation:
         if time.monotonic() - self.last_publish >= 1.0:
             with self.lock:
                 self._publish_mode()
-        if self.landing:
+        if self.landing:  # done when every agent says it is down, or its process is gone
             everyone = all(
                 (v.status is not None and v.status.phase in DONE_PHASES)
-                or (v.seen_alive and not v.alive) or v.lost
+                or (v.seen_alive and not v.alive)
                 for v in self.agents.values()
             )
             if everyone:
@@ -421,9 +487,16 @@ class GroundStation:
         o = self.options
         return BusConfig(mode=o.bus_mode, connect=o.connect, listen=o.listen or None)
 
+    def _on_hangup(self, *_args) -> None:
+        self.orphaned = True  # acted on in the next period (not inside the signal handler)
+
     def run(self, ready_file: Path | None = None) -> int:
+        """Serve until the mission is over (every agent down) or SIGTERM/SIGINT. On SIGHUP (the
+        launcher died) land the swarm, wait for it, record the outcome in run.json, exit."""
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: self.stop.set())
+        signal.signal(signal.SIGHUP, self._on_hangup)
+        hangup_with_parent()
         sys.setswitchinterval(0.0005)  # callbacks must not wait behind the main thread
         with open_bus(self.bus_config(), check=bool(self.options.connect),
                       what="the ground station") as bus:
@@ -447,7 +520,7 @@ class GroundStation:
                                                       "pid": os.getpid()}) + "\n")
                 print(f"GCS READY {json.dumps({'listen': list(self.options.listen)})}",
                       flush=True)
-                self.apply(self.runner.start(time.time()))
+                self._begin()
                 next_t = time.monotonic()
                 while not self.stop.is_set():
                     if not self.tick():
@@ -457,6 +530,8 @@ class GroundStation:
                 if self.stop.is_set():
                     self.final_reason = self.final_reason or "stopped by signal"
             finally:
+                if self.orphaned:
+                    self._record_orphaned_end()
                 self.recorder.event("gcs-exit", reason=self.final_reason,
                                     summary=self.summary(), dropped=dict(self.drops.reasons))
                 self.recorder.close()

@@ -29,7 +29,7 @@ from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
 from swarmctl.modes import ModeBook, ModeError
-from swarmctl.runrecord import RunLayout, new_run_dir
+from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
 from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
@@ -384,16 +384,27 @@ class Launch:
         return [PY, "-m", "sim", "--vehicles", str(self.plan.n), "--config", str(lay.sim_config),
                 "--run-dir", str(self.plan.run_dir)]
 
+    @property
+    def own_router(self) -> bool:
+        """Whether the run starts its own router (on the hub endpoint), or uses the external
+        one the config names (bus.mode client with bus.connect)."""
+        bus = self.plan.config.bus
+        return not (bus.mode == "client" and bus.connect)
+
+    def router_args(self) -> list[str]:
+        return [PY, "-m", "swarmctl", "router", "--listen", self.plan.hub, "--swarm",
+                self.plan.config.name, "--ready-file", str(self.plan.layout.router_ready)]
+
     def gcs_args(self) -> list[str]:
         lay = self.plan.layout
         # The original config (its relative paths resolve against its own folder).
         args = [PY, "-m", "swarmctl", "gcs", str(Path(self.plan.config.source).resolve()),
-                "--design", str(lay.design), "--run-dir", str(self.plan.run_dir),
-                "--listen", self.plan.hub]
-        bus = self.plan.config.bus
-        # agents are clients (or peers of a neighbour mesh): the GCS is their router, unless
-        # the config names an external router (then the GCS is one of its clients)
-        args += ["--bus-mode", "client" if bus.mode == "client" and bus.connect else "router"]
+                "--design", str(lay.design), "--run-dir", str(self.plan.run_dir)]
+        # the GCS is a client of the swarm's router: it can crash or restart without taking the
+        # bus down with it (the agents and `swarmctl land` still reach each other)
+        args += ["--bus-mode", "client"]
+        if self.own_router:
+            args += ["--connect", self.plan.hub]
         if (self.plan.run_dir / "mission.yaml").is_file():
             args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
         else:
@@ -436,7 +447,8 @@ class Launch:
 
     def run(self) -> int:
         """Start, supervise, land, stop. Returns 0 when the mission completed cleanly."""
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        old = {s: signal.signal(s, self._on_signal)
+               for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         t0 = time.time()
         outcome = "error"
         from swarmctl.gcs_client import GcsClient
@@ -453,7 +465,11 @@ class Launch:
                     "agents": f"SCHED_RR priority {self.plan.realtime} once all airborne"}
                 self.say(f"scheduling: emulator {self.scheduling['emulator']}, agents "
                          f"{self.scheduling['agents']}, GCS ordinary")
-            self.say(f"starting ground station (bus hub {self.plan.hub})")
+            if self.own_router:
+                self.say(f"starting the swarm's router ({self.plan.hub})")
+                self.sup.start("router", self.router_args())
+                self._wait_file(self.plan.layout.router_ready, "the router", self.ready_timeout)
+            self.say("starting ground station")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
             client = GcsClient.open(self.plan.config.name, self.plan.endpoints)
@@ -471,8 +487,7 @@ class Launch:
             if client is not None:
                 client.close()
             self.say("stopping processes")
-            agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
-            self.exits += self.sup.stop_all(timeout=5.0, order=[agents, ["gcs"]])
+            outcome = self._stop_all(outcome)
             for s, h in old.items():
                 signal.signal(s, h)
             write_run_json(self.plan, {
@@ -483,6 +498,21 @@ class Launch:
             })
         self.say(f"run {outcome}: {self.stop_reason}")
         return 0 if outcome == "completed" and not self.crashes else 1
+
+    def _stop_all(self, outcome: str) -> str:
+        """Stop every process (agents first: asked to stop, each lands its vehicle before it
+        exits, so they get the landing time), then say what the ground truth shows."""
+        agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
+        self.exits += self.sup.stop_all(timeout=self.land_timeout,
+                                        order=[agents, ["gcs"], ["router"]])
+        left = vehicles_left_flying(self.plan.run_dir)
+        if not left:
+            return outcome
+        what = "; ".join(f"vehicle {i}: {state}" for i, state in left.items())
+        self.stop_reason = (f"{self.stop_reason}; " if self.stop_reason else "") + (
+            f"NOT LANDED at the end: {what}")
+        self.say(f"launcher: {len(left)} vehicle(s) not landed and disarmed: {what}")
+        return "vehicles-left"
 
     def _start_agents(self, client) -> None:
         """Start the agents in waves: the next wave once the previous one's liveliness tokens

@@ -57,6 +57,10 @@ class RunLayout:
         return self.root / "sim-ready.json"
 
     @property
+    def router_ready(self) -> Path:
+        return self.root / "router-ready.json"
+
+    @property
     def truth(self) -> Path:
         return self.root / "truth.csv"
 
@@ -120,21 +124,27 @@ STATUS_COLUMNS = ["t_rx", "id", "seq", "t", "phase", "mode_seq", "ticks", "speed
 
 
 class RunRecorder:
-    """Append-only GCS records; thread-safe (bus callbacks write statuses and events)."""
+    """Append-only GCS records; thread-safe (bus callbacks write statuses and events). A
+    restarted GCS appends to the same files (its `gcs-restart` event marks where)."""
 
     def __init__(self, root: Path) -> None:
         self.layout = RunLayout(Path(root))
         self.layout.gcs.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
+        restarted = self.has_events(root)
         self._events = open(self.layout.events, "a", buffering=1)
-        self._states = open(self.layout.states, "w", newline="")
-        self._status = open(self.layout.status, "w", newline="")
-        self._sw = csv.writer(self._states)
-        self._tw = csv.writer(self._status)
-        self._sw.writerow(STATE_COLUMNS)
-        self._tw.writerow(STATUS_COLUMNS)
+        self._states, self._sw = _append_csv(self.layout.states, STATE_COLUMNS)
+        self._status, self._tw = _append_csv(self.layout.status, STATUS_COLUMNS)
         self._closed = False
+        if restarted:
+            self.event("gcs-restart", reason="a ground station ran in this run directory before")
         self._last_flush = time.monotonic()
+
+    @staticmethod
+    def has_events(root: Path) -> bool:
+        """Whether a ground station already recorded events in the run directory `root`."""
+        path = RunLayout(Path(root)).events
+        return path.is_file() and path.stat().st_size > 0
 
     def event(self, kind: str, **fields: Any) -> None:
         rec = {"t": time.time(), "kind": kind, **fields}
@@ -269,3 +279,60 @@ def read_run_json(root: Path) -> dict[str, Any]:
     if not path.is_file():
         raise RunDirError(f"{path}: not found; give a run directory written by `swarmctl run`")
     return json.loads(path.read_text())
+
+
+def _append_csv(path: Path, columns: Sequence[str]):
+    """Open a CSV record for appending; the header goes in only when the file is new."""
+    new = not path.is_file() or path.stat().st_size == 0
+    f = open(path, "a", newline="")
+    w = csv.writer(f)
+    if new:
+        w.writerow(columns)
+    return f, w
+
+
+def update_run_json(root: Path, **fields: Any) -> dict[str, Any]:
+    """Merge `fields` into <root>/run.json (written whole, through a temporary file, so a
+    reader never sees half of it); returns the result."""
+    path = RunLayout(Path(root)).run_json
+    try:
+        old = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        old = {}
+    old.update(fields)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(old, indent=1, default=_jsonable) + "\n")
+    tmp.replace(path)
+    return old
+
+
+ON_GROUND = "1"  # MAV_LANDED_STATE_ON_GROUND in truth.csv's landed_state column
+
+
+def final_vehicle_states(root: Path, tail_bytes: int = 1 << 20) -> dict[int, dict[str, str]]:
+    """The newest truth.csv row of each vehicle (the emulator's ground truth at its exit)."""
+    path = RunLayout(Path(root)).truth
+    try:
+        with open(path, "rb") as f:
+            header = f.readline().decode().strip().split(",")
+            size = f.seek(0, 2)
+            f.seek(max(len(header), size - tail_bytes))
+            lines = f.read().decode(errors="replace").splitlines()[1:]
+    except OSError:
+        return {}
+    out: dict[int, dict[str, str]] = {}
+    for line in lines:
+        row = dict(zip(header, line.split(","), strict=False))
+        if row.get("sysid", "").isdigit():
+            out[int(row["sysid"])] = row
+    return out
+
+
+def vehicles_left_flying(root: Path) -> dict[int, str]:
+    """Vehicles whose final ground truth is not 'landed and disarmed': id -> what they were."""
+    left = {}
+    for sysid, row in sorted(final_vehicle_states(root).items()):
+        if row.get("armed") not in ("0", "False") or row.get("landed_state") != ON_GROUND:
+            left[sysid] = (f"{row.get('mode', '?')}, armed {row.get('armed')}, "
+                           f"{float(row.get('up') or 'nan'):.1f} m up")
+    return left

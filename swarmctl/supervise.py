@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from swarmctl.threads import renice
+from swarmctl.threads import PARENT_ENV, renice
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,8 @@ class Supervisor:
         full_env = dict(os.environ)
         full_env.update(env or {})
         full_env.setdefault("PYTHONUNBUFFERED", "1")
+        # children ask the kernel for a SIGHUP when this process dies (threads.hangup_with_parent)
+        full_env[PARENT_ENV] = str(os.getpid())
         popen = subprocess.Popen(
             list(args), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env=full_env, cwd=cwd,

@@ -4,6 +4,7 @@ round-robin. Used by the launcher for its children and by an agent for itself.""
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 
@@ -91,3 +92,30 @@ def realtime_refusal() -> str | None:
         return None
     except (OSError, AttributeError) as exc:  # AttributeError: not Linux
         return getattr(exc, "strerror", None) or str(exc)
+
+
+PARENT_ENV = "SWARMCTL_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def hangup_with_parent() -> bool:
+    """Ask the kernel for a SIGHUP when the process named by $SWARMCTL_PARENT_PID (the
+    launcher, which sets it for its children) dies; if it is already gone, SIGHUP now. Returns
+    whether the request took effect (Linux only; elsewhere, or without the variable, False).
+
+    Why the variable: the parent may die between the fork and this call, and then the kernel
+    has already re-parented us; comparing getppid() with the launcher's pid catches that."""
+    want = os.environ.get(PARENT_ENV)
+    if not want or not want.isdigit():
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGHUP, 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != int(want):
+        os.kill(os.getpid(), signal.SIGHUP)
+    return True

@@ -36,8 +36,13 @@ class TickLog:
     """
 
     def __init__(self, path: Path, neighbour_ids: tuple[int, ...]) -> None:
-        self._file = path.open("w", buffering=1 << 16)
-        self._file.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in neighbour_ids)) + "\n")
+        """Appends to `path` (a restarted agent keeps its earlier rows; its log says where it
+        restarted); the header goes in only when the file is new."""
+        new = not path.is_file() or path.stat().st_size == 0
+        self._file = path.open("a", buffering=1 << 16)
+        if new:
+            self._file.write(",".join(CSV_FIXED + tuple(f"age_{j}" for j in neighbour_ids))
+                             + "\n")
         self._rows: list[tuple] = []
         # one tuple a tick: (t, k, own, v_cmd, mode seq, hold, speed clip, fence clip,
         # latency, lateness, published, sent, ages)
@@ -65,3 +70,31 @@ def percentile(values, q: float) -> float | None:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
 
+
+
+class Throttled:
+    """Log lines about a flood (bad payloads, dropped modes) at most once per `every` s per
+    kind: the first one at once, then one summary line with the count, so garbage on the bus
+    costs a counter increment, not a disk write."""
+
+    def __init__(self, log, every: float = 5.0, clock=time.monotonic) -> None:
+        self._log, self._every, self._clock = log, every, clock
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def __call__(self, kind: str, text: str) -> None:
+        now = self._clock()
+        if now - self._last.get(kind, float("-inf")) >= self._every:
+            held = self._held.pop(kind, 0)
+            more = f" (and {held} more like it in the last {self._every:g} s)" if held else ""
+            self._last[kind] = now
+            self._log(text + more)
+        else:
+            self._held[kind] = self._held.get(kind, 0) + 1
+
+    def flush(self) -> None:
+        """Say how many were held back since the last line (at exit)."""
+        for kind, held in self._held.items():
+            if held:
+                self._log(f"{held} more {kind} messages since the last one logged")
+        self._held.clear()

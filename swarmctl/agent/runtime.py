@@ -4,6 +4,11 @@ Phases: connect bus and vehicle -> wait for the neighbours' liveliness tokens (b
 -> fly (swarmctl/agent/loop.py) -> land on command -> exit. The agent receives only its own row of
 the design (never the swarm's matrices); see docs/agent.md. Everything opened here is closed by
 one ExitStack, newest first, whatever way the run ends.
+
+Asked to stop (SIGTERM, SIGINT, SIGHUP, or its launcher gone: the agent asks the kernel for a
+SIGHUP when its parent dies), an agent whose vehicle is off the ground lands it and waits for the
+touch-down (bounded by land_timeout) before it exits; further stop requests while landing are
+ignored. If it must exit with its vehicle still airborne it says so in its log and summary.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from swarmctl.agent.loop import ControlLoop, LoopStats, SystemClock
-from swarmctl.agent.records import CLIPPING_NOTE, EventLog, TickLog, percentile
+from swarmctl.agent.records import CLIPPING_NOTE, EventLog, Throttled, TickLog, percentile
 from swarmctl.agent.scheduling import RealtimeLevels, lower_priority
 from swarmctl.agent.settings import AgentError, AgentSettings
 from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Controller
@@ -42,6 +47,7 @@ from swarmctl.bus.session import Bus, connect
 from swarmctl.errors import SwarmctlError
 from swarmctl.link.errors import LinkError
 from swarmctl.link.vehicle import Vehicle
+from swarmctl.threads import hangup_with_parent
 
 
 class _Stop(Exception):
@@ -68,6 +74,9 @@ class AgentRuntime:
         self.run_dir = Path(s.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.log = EventLog(self.run_dir / f"agent-{s.id}.log", s.id)
+        self.flood = Throttled(self.log)  # lines about garbage on the bus, rate-limited
+        if (self.run_dir / f"agent-{s.id}.csv").is_file():
+            self.log("restart: this agent ran here before; its records are appended to")
         self.stop = threading.Event()
         self.phase = Phase.CONNECTING
         self.mode_inbox: deque = deque()
@@ -89,6 +98,7 @@ class AgentRuntime:
     # ---------------------------------------------------------------- lifecycle
     def run(self) -> int:
         sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
+        hangup_with_parent()
         if self.s.nice:  # leave the shared emulator / GCS their CPU on a crowded host
             self.log(f"priority lowered: {lower_priority(self.s.nice)}")
         self._install_signals()
@@ -99,7 +109,7 @@ class AgentRuntime:
                 self._fly_mission(closing)
             except _Stop:
                 self.log(f"stop requested (signal) during {self.phase.name}")
-                self.phase = Phase.STOPPED
+                self._land_if_airborne()
             except SwarmctlError as exc:
                 self.phase = Phase.FAILED
                 self.log(f"error: {exc}")
@@ -127,30 +137,44 @@ class AgentRuntime:
         records = closing.enter_context(contextlib.closing(
             TickLog(self.run_dir / f"agent-{self.s.id}.csv", self.s.row.neighbours)))
         ended = self._fly(records)
-        if ended in ("land", "exit"):
-            self._land()
-        else:
-            self.log("stop requested (signal): zero-velocity setpoint, leaving the vehicle "
-                     "to its autopilot")
-            self.vehicle.send_velocity(0.0, 0.0, 0.0)
+        if ended == "stop":
+            self.log("stop requested (signal): landing before exit")
+        elif self.ctl.land_reason:
+            self.log(f"failsafe: {self.ctl.land_reason}")
+        self._land()
+
+    def _land_if_airborne(self) -> None:
+        """After a stop request outside the flight loop: land if off the ground, else stop."""
+        v = self.vehicle
+        if v is None or v.position is None or (v.on_ground() and not v.armed):
             self.phase = Phase.STOPPED
+            return
+        try:
+            self._land()
+        except SwarmctlError as exc:
+            self.phase = Phase.FAILED
+            self.log(f"error while landing after the stop request: {exc}")
 
     def _install_signals(self) -> None:
         def handler(signum, frame) -> None:
             self.stop.set()
 
-        signal.signal(signal.SIGTERM, handler)
-        signal.signal(signal.SIGINT, handler)
+        for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(signum, handler)
 
     def _check_stop(self) -> None:
-        if self.stop.is_set():
+        if self.stop.is_set() and self.phase != Phase.LANDING:
             raise _Stop()
 
     def _finish(self) -> None:
         """Last status, summary file, log line (runs before the bus and link close)."""
         with contextlib.suppress(Exception):
             self._status()
+        self.flood.flush()
         summary = self.summary()
+        if summary["vehicle"] == "airborne":
+            self.log(f"EXIT WITH THE VEHICLE AIRBORNE at {_fmt(self.vehicle.position)} "
+                     f"(phase {self.phase.name}): nobody controls it now")
         with contextlib.suppress(OSError):
             (self.run_dir / f"agent-{self.s.id}.summary.json").write_text(
                 json.dumps(summary, indent=1) + "\n")
@@ -182,14 +206,14 @@ class AgentRuntime:
             self.mode_inbox.append(decode_mode(payload))
         except DecodeError as exc:
             self.bus_drops += 1
-            self.log(f"dropped a malformed mode payload: {exc}")
+            self.flood("bad mode", f"dropped a malformed mode payload: {exc}")
 
     def _on_command(self, _key: str, payload: bytes) -> None:
         try:
             self.cmd_inbox.append(decode_command(payload))
         except DecodeError as exc:
             self.bus_drops += 1
-            self.log(f"dropped a malformed command payload: {exc}")
+            self.flood("bad command", f"dropped a malformed command payload: {exc}")
 
     def _query_current_mode(self) -> None:
         try:
@@ -209,9 +233,12 @@ class AgentRuntime:
             self.log(f"current mode from the GCS: {mode.name!r} seq {mode.seq}")
 
     def _drain_inboxes(self) -> None:
+        now = time.time()
         while self.mode_inbox:
-            said = self.ctl.offer_mode(self.mode_inbox.popleft())
-            if said:
+            said = self.ctl.offer_mode(self.mode_inbox.popleft(), now)
+            if said and said.startswith("dropped"):
+                self.flood("dropped mode", said)
+            elif said:
                 self.log(said)
         while self.cmd_inbox:
             said = self.ctl.offer_command(self.cmd_inbox.popleft())
@@ -303,8 +330,14 @@ class AgentRuntime:
     def _stats(self) -> LoopStats:
         return self.loop.stats if self.loop is not None else LoopStats()
 
+    def _vehicle_state(self) -> str:
+        v = self.vehicle
+        if v is None or v.position is None:
+            return "unknown"
+        return "landed" if v.on_ground() else "airborne"
+
     def dropped(self) -> int:
-        drops = self.bus_drops + self.ctl.foreign_modes
+        drops = self.bus_drops + self.ctl.foreign_modes + self.ctl.implausible_modes
         return drops + (self.neighbours.drops.total if self.neighbours else 0)
 
     # ---------------------------------------------------------------- vehicle
@@ -409,6 +442,7 @@ class AgentRuntime:
             "lateness_p50": percentile(late, 0.5),
             "lateness_p99": percentile(late, 0.99),
             "setpoints_sent": self.vehicle.setpoints_sent if self.vehicle else 0,
+            "vehicle": self._vehicle_state(),
             "startup": self.startup,
         }
 

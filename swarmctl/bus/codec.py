@@ -20,7 +20,7 @@ from typing import NamedTuple
 from swarmctl.bus.errors import DecodeError
 
 MAGIC = b"SW"
-VERSION = 1
+VERSION = 2
 _HEADER = struct.Struct("<2sBB")
 
 
@@ -54,6 +54,7 @@ class Phase(enum.IntEnum):
     LANDED = 6
     STOPPED = 7
     FAILED = 8
+    VEHICLE_LOST = 9  # flying, but the own vehicle's telemetry is older than stale_after
 
 
 class StateFlags(enum.IntFlag):
@@ -64,6 +65,7 @@ class StateFlags(enum.IntFlag):
     FENCE_CLIPPED = 16  # ... or by the geofence
     LANDING = 32
     OVERLOADED = 64  # left real-time scheduling: the host cannot keep up (neighbours follow)
+    GCS_LOST = 128  # no ground station heard for gcs_lost_after s: holding (or landing)
 
 
 class RequestKind(enum.IntEnum):
@@ -91,7 +93,11 @@ class AgentState(NamedTuple):
 
 @dataclass(frozen=True)
 class ModeCommand:
-    """A mode: field v = T p + t in the body frame of p*, from the first tick >= activate_at."""
+    """A mode: field v = T p + t in the body frame of p*, from the first tick >= activate_at.
+
+    ``epoch`` is the publishing ground station's generation (its start time, whole seconds):
+    modes are ordered by (epoch, seq), so a restarted GCS, whose seq starts again at 1, is
+    obeyed."""
 
     seq: int
     issued: float
@@ -100,6 +106,7 @@ class ModeCommand:
     command: Command
     T: tuple[tuple[float, ...], ...]  # m x m
     t: tuple[float, ...]  # m
+    epoch: int = 0
 
     @property
     def dimension(self) -> int:
@@ -156,7 +163,7 @@ Message = AgentState | ModeCommand | AgentStatus | Request | Reply | AgentComman
 # ---------------------------------------------------------------- helpers
 
 _STATE = struct.Struct("<2sBBHHId6d")
-_MODE_HEAD = struct.Struct("<IddBB")
+_MODE_HEAD = struct.Struct("<IIddBB")
 _STATUS_HEAD = struct.Struct("<HIdBIIIIIIIffB")
 _REQUEST_HEAD = struct.Struct("<IdBB")
 _REPLY_HEAD = struct.Struct("<IdB")
@@ -281,7 +288,7 @@ def encode_mode(m: ModeCommand) -> bytes:
     flat = [float(v) for row in m.T for v in row] + [float(v) for v in m.t]
     return (
         _header(MsgType.MODE)
-        + _MODE_HEAD.pack(m.seq, m.issued, m.activate_at, int(m.command), dim)
+        + _MODE_HEAD.pack(m.seq, m.epoch, m.issued, m.activate_at, int(m.command), dim)
         + _str8(m.name, "mode name")
         + struct.pack(f"<{len(flat)}d", *flat)
     )
@@ -354,7 +361,7 @@ def decode_state(payload: object) -> AgentState:
 
 
 def _decode_mode_body(r: _Reader) -> ModeCommand:
-    seq, issued, activate_at, command, dim = r.unpack(_MODE_HEAD)
+    seq, epoch, issued, activate_at, command, dim = r.unpack(_MODE_HEAD)
     if not (math.isfinite(issued) and math.isfinite(activate_at)):
         raise DecodeError("non-finite time in MODE")
     if dim not in (2, 3):
@@ -365,7 +372,7 @@ def _decode_mode_body(r: _Reader) -> ModeCommand:
     name = r.str8()
     flat = r.floats(dim * dim + dim)
     T = tuple(tuple(flat[a * dim : (a + 1) * dim]) for a in range(dim))
-    return ModeCommand(seq, issued, activate_at, name, cmd, T, tuple(flat[dim * dim :]))
+    return ModeCommand(seq, issued, activate_at, name, cmd, T, tuple(flat[dim * dim :]), epoch)
 
 
 def decode_mode(payload: object) -> ModeCommand:

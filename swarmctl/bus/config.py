@@ -23,7 +23,7 @@ _PROTOCOLS = ("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/", "ws/")
 DEFAULT_PEER_LISTEN = ("tcp/127.0.0.1:0",)
 
 
-def _check_endpoint(ep: object, where: str) -> str:
+def check_endpoint(ep: object, where: str) -> str:
     if not isinstance(ep, str) or not ep.startswith(_PROTOCOLS) or ":" not in ep:
         raise BusError(
             f"{where}: endpoint {ep!r} is not a Zenoh locator; write e.g. 'tcp/127.0.0.1:7447'"
@@ -57,9 +57,9 @@ class BusConfig:
         if self.mode not in MODES:
             raise BusError(f"bus.mode {self.mode!r} is not one of {', '.join(MODES)}")
         for ep in self.connect:
-            _check_endpoint(ep, "bus.connect")
+            check_endpoint(ep, "bus.connect")
         for ep in self.listen or ():
-            _check_endpoint(ep, "bus.listen")
+            check_endpoint(ep, "bus.listen")
         if self.mode == "client" and not self.connect:
             raise BusError("bus.mode 'client' needs bus.connect: the router's endpoint(s)")
         if not self.connect_timeout > 0:
@@ -104,7 +104,7 @@ class BusConfig:
                 raise BusError(
                     f"{where}.{name} must be a list of endpoints like 'tcp/127.0.0.1:7447'"
                 )
-            return tuple(_check_endpoint(ep, f"{where}.{name}") for ep in value)
+            return tuple(check_endpoint(ep, f"{where}.{name}") for ep in value)
 
         try:
             return cls(

@@ -9,6 +9,7 @@
     swarm/<name>/gcs/request          queryable of the GCS: Request in, Reply out
     swarm/<name>/alive/agent/<id>     liveliness token of agent <id>
     swarm/<name>/alive/gcs            liveliness token of the ground station
+    swarm/<name>/alive/router         liveliness token of the swarm's router (swarmctl router)
 """
 
 from __future__ import annotations
@@ -101,6 +102,10 @@ class SwarmKeys:
     @property
     def alive_gcs(self) -> str:
         return f"{self.root}/alive/gcs"
+
+    @property
+    def alive_router(self) -> str:
+        return f"{self.root}/alive/router"
 
     @property
     def everything(self) -> str:

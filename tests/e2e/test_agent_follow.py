@@ -131,11 +131,21 @@ def test_late_joiner_follows_the_current_mode_holds_on_silence_and_stops_on_sigt
         assert rows[-1]["hold"] == "0"  # recovered
         log = (tmp_path / "agent-1.log").read_text()
         assert "current mode from the GCS: 'translate' seq 7" in log
-        assert "stop requested (signal)" in log and "exit: phase STOPPED" in log
+        # asked to stop, it lands its vehicle first (a stopped agent leaves nothing flying)
+        assert "stop requested (signal): landing before exit" in log
+        assert "exit: phase LANDED" in log
         if rt:
             assert re.search(r"scheduling: SCHED_RR priority 1 \(\d+ thread\(s\)\)", log), log
 
-        # restarted over its flying vehicle, the agent takes over instead of taking off
+        # restarted, it takes off again and appends to its records
+        statuses.clear()
+        agent = start_agent(processes, settings, tmp_path)
+        wait_for(lambda: statuses and statuses[-1].ticks > 10, 30, "the restarted agent flying")
+        assert "restart: this agent ran here before" in (tmp_path / "agent-1.log").read_text()
+        assert len(read_csv(tmp_path / "agent-1.csv")) > len(rows)  # the earlier rows kept
+        # killed outright mid-flight and restarted over its flying vehicle: it takes over
+        agent.kill()
+        agent.wait(timeout=10)
         statuses.clear()
         agent = start_agent(processes, settings, tmp_path)
         wait_for(lambda: statuses and statuses[-1].ticks > 10, 20, "the restarted agent flying")

@@ -97,7 +97,7 @@ def make_loop(tmp_path, ctl: Controller | None = None, stop_after: int = 40,
     def drain() -> None:
         while inbox:
             msg = inbox.pop(0)
-            said = (ctl.offer_mode(msg) if isinstance(msg, ModeCommand)
+            said = (ctl.offer_mode(msg, clock.t) if isinstance(msg, ModeCommand)
                     else ctl.offer_command(msg))
             if said:
                 logged.append(said)
@@ -150,7 +150,7 @@ def test_step_counts_speed_clips_and_flags_them() -> None:
 def test_mode_of_another_dimension_is_counted_and_ignored() -> None:
     ctl = square_controller()
     mode3 = ModeCommand(1, 0.0, 0.0, "m", Command.FLY, ((0.0,) * 3,) * 3, (0.0,) * 3)
-    assert "it is 3D" in ctl.offer_mode(mode3) and ctl.foreign_modes == 1
+    assert "it is 3D" in ctl.offer_mode(mode3, 0.0) and ctl.foreign_modes == 1
     assert ctl.schedule.active.seq == 0
 
 

@@ -119,7 +119,7 @@ def test_non_finite_numbers_are_rejected() -> None:
 
 def test_exit_is_not_a_mode_command() -> None:
     raw = bytearray(encode(ModeCommand(1, 0.0, 0.0, "x", Command.FLY, ((0, 0), (0, 0)), (0, 0))))
-    raw[4 + 20] = int(Command.EXIT)  # command byte after seq u32, issued, activate_at
+    raw[4 + 24] = int(Command.EXIT)  # command byte after seq u32, epoch u32, issued, activate_at
     with pytest.raises(DecodeError, match="EXIT"):
         decode_mode(bytes(raw))
 
