@@ -53,6 +53,7 @@ from swarmctl.runrecord import RunRecorder, update_run_json
 from swarmctl.threads import hangup_with_parent
 
 AIRBORNE_PHASES = (Phase.FLYING, Phase.HOLD, Phase.VEHICLE_LOST)
+MAX_STATE_AHEAD = 1.0  # s a state's stamp may lie ahead of this clock (skew tolerance)
 STALL = 1.0  # s between two GCS periods that means this process itself was not running
 DONE_PHASES = (Phase.LANDED, Phase.STOPPED, Phase.FAILED)
 _COMMANDS = {FLY: Command.FLY, HOLD: Command.HOLD, LAND: Command.LAND}
@@ -189,8 +190,13 @@ class GroundStation:
         if view is None or self.keys.agent_of(key) != s.id:
             self.drops.drop(f"state of agent {s.id} on key {key}")
             return
+        now = time.time()
+        if s.t > now + MAX_STATE_AHEAD:  # newest-wins would keep a forged stamp forever
+            self.drops.drop(f"state of agent {s.id} sampled more than {MAX_STATE_AHEAD:g} s "
+                            "in the future")
+            return
         if view.state is None or s.t >= view.state.t:
-            view.state, view.state_rx = s, time.time()
+            view.state, view.state_rx = s, now
 
     def on_status(self, key: str, payload: bytes) -> None:
         self.traffic["status"] += 1

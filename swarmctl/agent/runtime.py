@@ -49,6 +49,8 @@ from swarmctl.link.errors import LinkError
 from swarmctl.link.vehicle import Vehicle
 from swarmctl.threads import hangup_with_parent
 
+DISARM_WAIT = 5.0  # s after touch-down for the autopilot's own disarm
+
 
 class _Stop(Exception):
     """Raised inside bounded waits when SIGTERM/SIGINT asked the agent to stop."""
@@ -415,8 +417,15 @@ class AgentRuntime:
         self.log(f"landing at {_fmt(self.vehicle.position)}")
         self._status()
         self.vehicle.land(during=self._during_wait)
-        self.vehicle.wait_until(self.vehicle.on_ground, self.s.land_timeout, "touch-down",
-                                during=self._during_wait)
+        v = self.vehicle
+        v.wait_until(v.on_ground, self.s.land_timeout, "touch-down", during=self._during_wait)
+        try:  # autopilots disarm a second or so after touch-down: landed means disarmed too
+            v.wait_until(lambda: not v.armed, DISARM_WAIT, "the disarm after touch-down",
+                         during=self._during_wait)
+        except LinkError:
+            self.log(f"still armed {DISARM_WAIT:g} s after touch-down: disarming")
+            with contextlib.suppress(LinkError):
+                v.disarm(during=self._during_wait)
         self.phase = Phase.LANDED
         self.ctl.flags = 0
         self.log("landed")
@@ -436,6 +445,7 @@ class AgentRuntime:
             "stale_ticks": ctl.stale_ticks,
             "dropped": self.dropped(),
             "drop_reasons": dict(self.neighbours.drops.reasons) if self.neighbours else {},
+            "neighbour_states_missed": self.neighbours.missed if self.neighbours else 0,
             "latency_p50": percentile(lat, 0.5),
             "latency_p99": percentile(lat, 0.99),
             "latency_max": max(lat) if lat else None,

@@ -11,7 +11,10 @@ Two ways to receive (``subscribe(..., polled=...)``):
   completes the set wakes the loop once per tick (lowest latency, highest CPU).
 
 Either way each payload is decoded, its sender checked, and only the newest state kept.
-Malformed, foreign or mis-addressed payloads are counted in ``drops`` and ignored.
+Malformed, foreign or mis-addressed payloads, and states sampled further in the future than
+``max_ahead`` s (a wrong clock or a forged stamp: newest-wins would keep one forever), are counted
+in ``drops`` and ignored. States that never reached the store (lost in transit, or overwritten in
+a full ring before the loop drained it) show as gaps in a neighbour's sequence numbers: ``missed``.
 """
 
 from __future__ import annotations
@@ -33,8 +36,10 @@ class NeighbourStates:
     without a lock.
     """
 
-    def __init__(self, ids: Sequence[int]) -> None:
+    def __init__(self, ids: Sequence[int], max_ahead: float = 1.0) -> None:
         self.ids: tuple[int, ...] = tuple(ids)
+        self.max_ahead = max_ahead
+        self.missed = 0
         self.index = {nid: j for j, nid in enumerate(self.ids)}
         self.slots: list[tuple[AgentState, float, float] | None] = [None] * len(self.ids)
         self.received = [0] * len(self.ids)
@@ -62,10 +67,19 @@ class NeighbourStates:
         if state.id != self.ids[j]:
             self.drops.drop(f"state of agent {state.id} on the key of agent {self.ids[j]}")
             return
+        now = time.time()
+        if state.t > now + self.max_ahead:
+            # one reason text per neighbour, not per value: the reasons stay few under a flood
+            self.drops.drop(f"state of agent {state.id} sampled more than {self.max_ahead:g} s "
+                            "in the future of this clock")
+            return
         current = self.slots[j]
-        if current is not None and state.t < current[0].t:
-            return  # out of order: keep the newest
-        self.slots[j] = (state, time.perf_counter(), time.time())
+        if current is not None:
+            if state.t < current[0].t:
+                return  # out of order: keep the newest
+            if state.seq > current[0].seq + 1:
+                self.missed += state.seq - current[0].seq - 1
+        self.slots[j] = (state, time.perf_counter(), now)
         self.received[j] += 1
         if state.t >= self.need_t and self.all_fresh(self.need_t, self.give_up_before):
             self.complete.set()

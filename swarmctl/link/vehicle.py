@@ -285,6 +285,12 @@ class Vehicle:
         self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, during=during)
         self.wait_until(lambda: self.armed, timeout, "the heartbeat to report armed", during=during)
 
+    def disarm(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
+        """Disarm (not forced: the autopilot refuses in flight)."""
+        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, during=during)
+        self.wait_until(lambda: not self.armed, timeout, "the heartbeat to report disarmed",
+                        during=during)
+
     def takeoff(self, relative_altitude: float, during: Callable[[], None] | None = None) -> None:
         """ArduPilot NAV_TAKEOFF: p7 = altitude relative to home (needs GUIDED and armed)."""
         self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, relative_altitude,

@@ -1,5 +1,6 @@
-"""End-to-end: the router topology (`bus.mode: client`): the GCS hosts a Zenoh router on the
-launcher's port and every agent is a client of it, as in a multi-host deployment. A short
+"""End-to-end: the router topology (`bus.mode: client`): the run's own router process
+(`swarmctl router`) listens on the launcher's port and every agent and the GCS are clients of it,
+as in a multi-host deployment. A short
 `--mode form` run must take off, converge, land by itself and leave nothing running."""
 
 from __future__ import annotations
@@ -36,7 +37,9 @@ def test_router_topology_flies_and_lands(tmp_path):
     assert settings["bus"]["mode"] == "client"
     assert settings["bus"]["connect"] == [info["hub"]]
     [ready] = read_events(run_dir, "gcs-ready")
-    assert ready["bus_mode"] == "router" and ready["listen"] == [info["hub"]]
+    assert ready["bus_mode"] == "client" and ready["connect"] == [info["hub"]]
+    router = json.loads(RunLayout(run_dir).router_ready.read_text())
+    assert router["listen"] == [info["hub"]] and info["pids"]["router"] == router["pid"]
     phases = [e["phase"] for e in read_events(run_dir, "phase")]
     assert phases[:2] == ["takeoff", "form"] and "land" in phases
     for pid in info["pids"].values():

@@ -138,3 +138,18 @@ def test_neighbour_store_counts_drops_and_keeps_the_newest() -> None:
     ns.offer(0, encode(AgentState(2, 3, 10.0, (0, 0, 0), (0, 0, 0))))
     assert ns.complete.is_set() and ns.wait_fresh(10.0, 0.0)
     assert not ns.wait_fresh(10.5, 0.01)  # nothing sampled at or after 10.5 yet
+
+
+def test_future_dated_states_are_dropped_and_sequence_gaps_counted() -> None:
+    import time
+
+    ns = NeighbourStates([4], max_ahead=1.0)
+    now = time.time()
+    ns.offer(0, encode(AgentState(4, 1, now, (1, 1, 1), (0, 0, 0))))
+    ns.offer(0, encode(AgentState(4, 2, now + 1e6, (9, 9, 9), (0, 0, 0))))  # forged stamp
+    assert ns.slots[0][0].position == (1.0, 1.0, 1.0) and ns.drops.total == 1
+    assert "in the future" in next(iter(ns.drops.reasons))
+    ns.offer(0, encode(AgentState(4, 7, now + 0.01, (2, 2, 2), (0, 0, 0))))  # 2..6 not kept
+    assert ns.slots[0][0].position == (2.0, 2.0, 2.0) and ns.missed == 5
+    ns.offer(0, encode(AgentState(4, 1, now + 0.02, (3, 3, 3), (0, 0, 0))))  # it restarted
+    assert ns.slots[0][0].seq == 1 and ns.missed == 5
