@@ -476,7 +476,8 @@ class Launch:
             self._start_agents(client)
             t_started = time.time()
             write_run_json(self.plan, {"state": "running", "started": t0,
-                                       "pids": self.sup.pids(), "scheduling": self.scheduling})
+                                       "launcher_pid": os.getpid(), "pids": self.sup.pids(),
+                                       "scheduling": self.scheduling})
             outcome = self._supervise(client, t_started)
         except KeyboardInterrupt:
             self.stop_reason = self._signalled or "interrupted"

@@ -1,10 +1,12 @@
 """Finding the running swarm for `swarmctl mode/status/land`: --run DIR, or --connect + --swarm,
-or the newest running run directory under runs/."""
+or the newest running run directory under runs/. A run whose run.json still says `running` but
+whose processes are gone (its launcher was killed) is reported as such, not as a bus error."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 from swarmctl.errors import SwarmctlError
@@ -36,7 +38,39 @@ def resolve_target(args: argparse.Namespace) -> tuple[str, tuple[str, ...]]:
                                 "run CONFIG`, or give --run DIR or --connect EP --swarm NAME")
         run_json = running[-1]
     info = json.loads(run_json.read_text())
+    _check_alive(run_json, info)
     return info["swarm"], (info["hub"],)
+
+
+def _alive(pid: object) -> bool:
+    if not isinstance(pid, int):
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _check_alive(run_json: Path, info: dict) -> None:
+    """SwarmctlError when the run is over or nothing of it runs any more."""
+    state = info.get("state")
+    if state == "stopped":
+        raise SwarmctlError(f"{run_json.parent}: this run has ended ({info.get('outcome')}: "
+                            f"{info.get('reason', '')}); start a new one with `swarmctl run`")
+    pids = info.get("pids", {})
+    launcher = info.get("launcher_pid")
+    living = sorted(name for name, pid in pids.items() if _alive(pid))
+    if launcher is not None and not _alive(launcher) and not living:
+        raise SwarmctlError(
+            f"{run_json.parent}: run.json says {state!r}, but its launcher (pid {launcher}) and "
+            "every process of the run are gone: nothing is flying under this run's control; "
+            "see its logs/ and truth.csv")
+    if launcher is not None and not _alive(launcher):
+        print(f"note: the launcher of {run_json.parent} (pid {launcher}) is gone; still "
+              f"running: {', '.join(living)}", flush=True)
 
 
 def _state(path: Path) -> str:

@@ -13,13 +13,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Ask the GCS, and tell every agent directly too (LAND is idempotent): a GCS that answers
+    but cannot reach the agents, or none at all, must not leave them flying."""
     client = open_client(args)
     try:
-        if client.request_land():
-            print("ok: the ground station is landing every agent")
-        else:
-            client.broadcast_land()
-            print("the ground station did not answer: sent LAND to every agent directly")
+        ok = client.request_land()
+        client.broadcast_land()
+        print("ok: the ground station is landing every agent (LAND also sent to every agent "
+              "directly)" if ok else
+              "the ground station did not answer: sent LAND to every agent directly")
     finally:
         client.close()
     return 0
