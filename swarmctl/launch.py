@@ -577,6 +577,7 @@ class Launch:
                     if e.code == 0:
                         return self._mission_outcome()
                     self.stop_reason = f"ground station crashed ({e.describe()})"
+                    self._restart_gcs()
                     return "gcs-crash"
                 if e.name == "sim":
                     self.stop_reason = f"emulator crashed ({e.describe()})"
@@ -599,6 +600,20 @@ class Launch:
                         f"{s.get('expected')}  airborne {s.get('airborne')}  "
                         f"shape error {'-' if err is None else f'{err:.4f}'}")
             time.sleep(0.05)
+
+    def _restart_gcs(self) -> None:
+        """A crashed GCS is started again so the swarm lands under a ground station: the router
+        kept the bus up, the new GCS's epoch makes the agents obey it, and it holds the swarm
+        (it does not resume the mission) until the launcher's LAND."""
+        self.plan.layout.gcs_ready.unlink(missing_ok=True)
+        self.sup.restart("gcs")
+        try:
+            self._wait_file(self.plan.layout.gcs_ready, "the restarted ground station", 30.0)
+        except LaunchError as exc:
+            self.say(f"launcher: {exc}; landing the agents directly")
+            return
+        self.stop_reason += "; restarted it to land the swarm"
+        self.say(f"launcher: {self.stop_reason}")
 
     def _agents_realtime(self) -> None:
         """Every agent under SCHED_RR, now that the whole swarm is airborne. Not earlier:

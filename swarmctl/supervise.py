@@ -45,6 +45,8 @@ class Child:
     started: float
     may_exit: bool = False  # set when an exit is part of the plan (the GCS after landing)
     reported: bool = False
+    env: Mapping[str, str] | None = None
+    nice: int = 0
 
 
 @dataclass
@@ -75,9 +77,18 @@ class Supervisor:
         )
         if nice > 0:
             renice(popen.pid, nice, group=True)
-        child = Child(name, list(args), log_path, popen, log, time.monotonic())
+        child = Child(name, list(args), log_path, popen, log, time.monotonic(), env=env,
+                      nice=nice)
         self.children[name] = child
         return child
+
+    def restart(self, name: str) -> Child:
+        """Start an ended child again, same command and environment (its log is appended to)."""
+        old = self.children[name]
+        if old.popen.poll() is None:
+            raise ValueError(f"{name!r} is still running")
+        del self.children[name]
+        return self.start(name, old.args, env=old.env, nice=old.nice)
 
     def pids(self) -> dict[str, int]:
         return {name: c.popen.pid for name, c in self.children.items()}

@@ -280,7 +280,10 @@ class AgentRuntime:
         decisions, so every agent's pose is sampled on the same tick (consistent shape error)."""
         v = self.vehicle
         p = v.position
-        if p is None:
+        # no telemetry for stale_after: publishing the frozen position with a fresh stamp would
+        # make the neighbours fly around a ghost; silent, this agent is a stale neighbour to
+        # them, and they hold
+        if p is None or t - v.position_time > self.s.stale_after:
             return
         self.seq += 1
         payload = encode_state(AgentState(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags))
@@ -306,7 +309,8 @@ class AgentRuntime:
         self.status_seq += 1
         phase = self.phase
         if phase in (Phase.FLYING, Phase.HOLD):
-            phase = Phase.HOLD if ctl.holding else Phase.FLYING
+            phase = (Phase.VEHICLE_LOST if ctl.own_stale else
+                     Phase.HOLD if ctl.holding else Phase.FLYING)
         status = AgentStatus(
             self.s.id, self.status_seq, time.time(), phase, ctl.schedule.active.seq,
             ctl.ticks, ctl.speed_clips, ctl.fence_clips, ctl.stale_ticks, self.dropped(),
