@@ -1,4 +1,4 @@
-"""ModeSchedule: modes ordered by (epoch, seq), activation on the tick, implausible modes refused."""
+"""ModeSchedule: modes ordered by (epoch, seq), switched on their tick; implausible ones refused."""
 
 from __future__ import annotations
 
