@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -98,3 +99,33 @@ class Throttled:
             if held:
                 self._log(f"{held} more {kind} messages since the last one logged")
         self._held.clear()
+
+
+def process_age() -> float | None:
+    """Seconds since this process started (from /proc; None elsewhere): start-up cost."""
+    try:
+        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def ms(x: float | None) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.2f}"
+
+
+def status_notes(ctl, phase, vehicle, stale_after: float) -> list[str]:
+    """The human-readable part of an agent's status: clipping, a lost vehicle link, stale
+    neighbours (`ctl` a swarmctl.agent.tick.Controller, `phase` the runtime's Phase)."""
+    notes = []
+    if ctl.speed_clips or ctl.fence_clips:
+        notes.append(f"{CLIPPING_NOTE} (speed {ctl.speed_clips}, fence {ctl.fence_clips} "
+                     "clipped ticks)")
+    if phase.name in ("FLYING", "HOLD") and vehicle is not None and vehicle.heartbeat_age() > 3.0:
+        notes.append(f"vehicle link lost ({vehicle.heartbeat_age():.0f} s without heartbeat)")
+    if ctl.stale_now:
+        notes.append(f"hold: neighbour(s) {list(ctl.stale_now)} stale > {stale_after:g} s")
+    if ctl.gcs_lost:
+        notes.append("no ground station heard: holding")
+    return notes

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
 import sys
 import threading
@@ -24,8 +23,18 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
+from swarmctl.agent import flight
+from swarmctl.agent.flight import fmt
 from swarmctl.agent.loop import ControlLoop, LoopStats, SystemClock
-from swarmctl.agent.records import CLIPPING_NOTE, EventLog, Throttled, TickLog, percentile
+from swarmctl.agent.records import (
+    EventLog,
+    Throttled,
+    TickLog,
+    ms,
+    percentile,
+    process_age,
+    status_notes,
+)
 from swarmctl.agent.scheduling import RealtimeLevels, lower_priority
 from swarmctl.agent.settings import AgentError, AgentSettings
 from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Controller
@@ -45,11 +54,8 @@ from swarmctl.bus.neighbours import NeighbourStates
 from swarmctl.bus.presence import AgentPresence
 from swarmctl.bus.session import Bus, connect
 from swarmctl.errors import SwarmctlError
-from swarmctl.link.errors import LinkError
 from swarmctl.link.vehicle import Vehicle
 from swarmctl.threads import hangup_with_parent
-
-DISARM_WAIT = 5.0  # s after touch-down for the autopilot's own disarm
 
 
 class _Stop(Exception):
@@ -175,13 +181,13 @@ class AgentRuntime:
         self.flood.flush()
         summary = self.summary()
         if summary["vehicle"] == "airborne":
-            self.log(f"EXIT WITH THE VEHICLE AIRBORNE at {_fmt(self.vehicle.position)} "
+            self.log(f"EXIT WITH THE VEHICLE AIRBORNE at {fmt(self.vehicle.position)} "
                      f"(phase {self.phase.name}): nobody controls it now")
         with contextlib.suppress(OSError):
             (self.run_dir / f"agent-{self.s.id}.summary.json").write_text(
                 json.dumps(summary, indent=1) + "\n")
         self.log(f"exit: phase {summary['phase']}, {summary['ticks']} ticks, latency p50/p99 "
-                 f"{_ms(summary['latency_p50'])}/{_ms(summary['latency_p99'])} ms, "
+                 f"{ms(summary['latency_p50'])}/{ms(summary['latency_p99'])} ms, "
                  f"{summary['overruns']} overruns, {summary['dropped']} dropped payloads")
 
     # ---------------------------------------------------------------- bus
@@ -315,23 +321,9 @@ class AgentRuntime:
             self.s.id, self.status_seq, time.time(), phase, ctl.schedule.active.seq,
             ctl.ticks, ctl.speed_clips, ctl.fence_clips, ctl.stale_ticks, self.dropped(),
             stats.overruns, stats.latency_last, stats.latency_window, ctl.stale_now,
-            "; ".join(self._status_notes()))
+            "; ".join(status_notes(ctl, self.phase, self.vehicle, self.s.stale_after)))
         stats.latency_window = 0.0
         self.status_pub.put(encode_status(status))
-
-    def _status_notes(self) -> list[str]:
-        ctl, notes = self.ctl, []
-        if ctl.speed_clips or ctl.fence_clips:
-            notes.append(f"{CLIPPING_NOTE} (speed {ctl.speed_clips}, fence "
-                         f"{ctl.fence_clips} clipped ticks)")
-        v = self.vehicle
-        if self.phase in (Phase.FLYING, Phase.HOLD) and v is not None and \
-                v.heartbeat_age() > 3.0:
-            notes.append(f"vehicle link lost ({v.heartbeat_age():.0f} s without heartbeat)")
-        if ctl.stale_now:
-            notes.append(f"hold: neighbour(s) {list(ctl.stale_now)} stale > "
-                         f"{self.s.stale_after:g} s")
-        return notes
 
     def _stats(self) -> LoopStats:
         return self.loop.stats if self.loop is not None else LoopStats()
@@ -348,18 +340,8 @@ class AgentRuntime:
 
     # ---------------------------------------------------------------- vehicle
     def _connect_vehicle(self, closing: contextlib.ExitStack) -> None:
-        self.vehicle = v = Vehicle(self.s.vehicle, self.s.origin, self.s.shared_origin)
-        closing.callback(v.close)
-        v.wait_heartbeat()
-        rates = v.request_telemetry(1.0 / self.s.control_period)
-        v.wait_until(lambda: v.position is not None, self.s.vehicle.heartbeat_timeout,
-                     "a first position")
-        try:  # landed state tells a fresh start from a take-over in flight (agent restarted)
-            v.wait_until(lambda: v.landed_state is not None, 1.5, "EXTENDED_SYS_STATE")
-        except LinkError:
-            self.log("no EXTENDED_SYS_STATE from the vehicle: assuming it is on the ground")
-        self.log(f"vehicle {self.s.vehicle.url} ({self.s.vehicle.flavour}) up, home "
-                 f"{_fmt(v.home)}, telemetry rate requests {rates}")
+        self.vehicle = flight.connect(self.s, self.log)
+        closing.callback(self.vehicle.close)
 
     def _during_wait(self) -> None:
         self._check_stop()
@@ -370,37 +352,7 @@ class AgentRuntime:
     def _takeoff(self) -> None:
         self.phase = Phase.TAKEOFF
         self.ctl.flags = AIRBORNE
-        v, target = self.vehicle, self.s.altitude
-        home_z = v.home[2] if v.home else 0.0
-        stream = lambda: (v.send_velocity(0.0, 0.0, 0.0), self._during_wait())
-
-        def climb() -> None:
-            vz = max(-1.0, min(self.s.max_speed, 1.5 * (target - v.position[2])))
-            v.send_velocity(0.0, 0.0, vz)
-            self._during_wait()
-
-        climbed = lambda: v.position[2] >= target - 0.5
-        airborne = v.armed and not v.on_ground() and v.landed_state is not None
-        if airborne:  # a restarted agent over a flying vehicle: take over, do not take off
-            self.log(f"vehicle already airborne at {_fmt(v.position)}: taking over in flight")
-            v.set_offboard(during=stream)
-            v.wait_until(climbed, self.s.takeoff_timeout, f"the climb to {target:g} m",
-                         during=climb, step=0.05)
-        elif self.s.vehicle.flavour == "px4":
-            for _ in range(10):  # PX4 accepts OFFBOARD only while setpoints stream
-                v.send_velocity(0.0, 0.0, 0.0)
-                time.sleep(0.02)
-            v.set_offboard(during=stream)
-            v.arm(during=stream)
-            v.wait_until(climbed, self.s.takeoff_timeout, f"the climb to {target:g} m",
-                         during=climb, step=0.05)
-        else:
-            v.set_offboard(during=self._during_wait)
-            v.arm(during=self._during_wait)
-            v.takeoff(target - home_z, during=self._during_wait)
-            v.wait_until(climbed, self.s.takeoff_timeout, f"the take-off to {target:g} m",
-                         during=self._during_wait)
-        self.log(f"airborne at {_fmt(v.position)}")
+        flight.take_off(self.vehicle, self.s, self._during_wait, self.log)
 
     def _fly(self, records: TickLog) -> str:
         s = self.s
@@ -418,21 +370,10 @@ class AgentRuntime:
     def _land(self) -> None:
         self.phase = Phase.LANDING
         self.ctl.flags = LANDING_FLAGS
-        self.log(f"landing at {_fmt(self.vehicle.position)}")
         self._status()
-        self.vehicle.land(during=self._during_wait)
-        v = self.vehicle
-        v.wait_until(v.on_ground, self.s.land_timeout, "touch-down", during=self._during_wait)
-        try:  # autopilots disarm a second or so after touch-down: landed means disarmed too
-            v.wait_until(lambda: not v.armed, DISARM_WAIT, "the disarm after touch-down",
-                         during=self._during_wait)
-        except LinkError:
-            self.log(f"still armed {DISARM_WAIT:g} s after touch-down: disarming")
-            with contextlib.suppress(LinkError):
-                v.disarm(during=self._during_wait)
+        flight.land(self.vehicle, self.s, self._during_wait, self.log)
         self.phase = Phase.LANDED
         self.ctl.flags = 0
-        self.log("landed")
         self._status()
 
     # ---------------------------------------------------------------- summary
@@ -459,21 +400,3 @@ class AgentRuntime:
             "vehicle": self._vehicle_state(),
             "startup": self.startup,
         }
-
-
-def process_age() -> float | None:
-    """Seconds since this process started (from /proc; None elsewhere): start-up cost."""
-    try:
-        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
-        uptime = float(Path("/proc/uptime").read_text().split()[0])
-        return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _fmt(p) -> str:
-    return "none" if p is None else "(" + ", ".join(f"{x:.2f}" for x in p) + ")"
-
-
-def _ms(x: float | None) -> str:
-    return "n/a" if x is None else f"{x * 1e3:.2f}"
