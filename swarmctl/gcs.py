@@ -87,6 +87,7 @@ class AgentView:
     seen_alive: bool = False
     lost: bool = False
     stale_reported: frozenset[int] = frozenset()
+    vehicle_lost_since: float | None = None
 
 
 @dataclass
@@ -364,10 +365,17 @@ class GroundStation:
         if st is not None and st.phase in AIRBORNE_PHASES and not fresh:
             return f"no status for {now - v.status_rx:.1f} s"
         if st is not None and st.phase == Phase.VEHICLE_LOST and fresh:
-            return "its vehicle link is lost"
+            # a telemetry gap of a moment (a busy host) holds the agent; only a lasting one is
+            # the loss of its vehicle
+            if v.vehicle_lost_since is None:
+                v.vehicle_lost_since = now
+            if now - v.vehicle_lost_since >= self.options.lost_after:
+                return f"its vehicle link is lost ({now - v.vehicle_lost_since:.1f} s)"
+        else:
+            v.vehicle_lost_since = None
         return None
 
-    def _begin(self) -> None:
+    def start_mission(self) -> None:
         """Start the mission; a restarted GCS does not resume one it cannot know the state of:
         it declares it aborted and holds the swarm (operators' commands work as usual)."""
         if not self.restarted:
@@ -526,7 +534,7 @@ class GroundStation:
                                                       "pid": os.getpid()}) + "\n")
                 print(f"GCS READY {json.dumps({'listen': list(self.options.listen)})}",
                       flush=True)
-                self._begin()
+                self.start_mission()
                 next_t = time.monotonic()
                 while not self.stop.is_set():
                     if not self.tick():

@@ -40,7 +40,9 @@ class ProcessGroup:
     def swarmctl(self, *args: str, **kwargs) -> subprocess.Popen:
         return self.start([sys.executable, "-m", "swarmctl", *args], **kwargs)
 
-    def stop_all(self, timeout: float = 10.0) -> None:
+    def stop_all(self, timeout: float = 60.0) -> None:
+        """SIGTERM each group, SIGKILL what is left after `timeout` s (a launcher asked to stop
+        lands its swarm first: give it the landing time)."""
         for proc in self.procs:
             if proc.poll() is None:
                 try:

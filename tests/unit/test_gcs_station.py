@@ -165,3 +165,62 @@ def test_stale_neighbours_before_take_off_are_not_flight_events(gcs):
     gcs.tick()
     [ev] = read_events(gcs.options.run_dir, "stale")
     assert ev["agent"] == 3 and ev["neighbours"] == [5, 6]
+
+
+def test_a_stall_of_the_gcs_itself_is_not_agent_loss(gcs):
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    assert gcs.tick()
+    for v in gcs.agents.values():  # the GCS was stopped for 6 s: its statuses look old
+        v.status_rx -= 6.0
+    gcs.last_tick -= 6.0
+    assert gcs.tick()
+    assert not gcs.last_obs.lost and read_events(gcs.options.run_dir, "stall")
+
+
+def test_a_silent_agent_is_lost_then_back_when_its_status_resumes(gcs):
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    gcs.tick()
+    gcs.agents[4].status_rx -= 10.0  # no status for 10 s while the GCS ran
+    gcs.tick()
+    assert gcs.last_obs.lost == (4,)
+    _feed(gcs, 4)
+    gcs.tick()
+    assert gcs.last_obs.lost == () and read_events(gcs.options.run_dir, "recovered")
+
+
+def test_a_lasting_vehicle_link_loss_is_agent_loss_a_moment_is_not(gcs):
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    gcs.tick()
+    _feed(gcs, 6, phase=Phase.VEHICLE_LOST)
+    gcs.tick()
+    assert gcs.last_obs.lost == ()  # a moment: the agent holds, the mission goes on
+    gcs.agents[6].vehicle_lost_since -= gcs.options.lost_after
+    _feed(gcs, 6, phase=Phase.VEHICLE_LOST)
+    gcs.tick()
+    assert gcs.last_obs.lost == (6,)
+    [lost] = read_events(gcs.options.run_dir, "lost")
+    assert "vehicle link" in lost["reason"]
+
+
+def test_a_restarted_gcs_holds_and_numbers_its_modes_in_a_new_epoch(gcs, tmp_path):
+    first = gcs.mode.epoch
+    assert gcs.mode.command == Command.FLY and not gcs.restarted
+    gcs.recorder.event("phase", phase="takeoff")
+    again = GroundStation(config=gcs.config, design=gcs.design, mission=gcs.mission,
+                          options=gcs.options)
+    try:
+        assert again.restarted and again.mode.command == Command.HOLD
+        assert again.mode.epoch >= first and again.mode.seq == 0
+        again.start_mission()
+        assert again.runner.finished and again.manual
+        r = ask(again, RequestKind.MODE, "consensus", rate=0.1)
+        assert r.ok and r.mode.seq == 1 and r.mode.epoch == again.epoch
+        assert read_events(gcs.options.run_dir, "gcs-restart")
+    finally:
+        again.recorder.close()

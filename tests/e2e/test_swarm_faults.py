@@ -1,0 +1,83 @@
+"""End-to-end faults of the ground station on a real 8-agent swarm (`swarmctl run`), read off the
+emulator's ground truth: no single fault may leave a vehicle flying uncontrolled.
+
+* GCS killed (SIGKILL) mid-flight: the router keeps the bus up, `swarmctl land` still reaches the
+  agents, the launcher restarts the GCS, whose new epoch makes the agents obey its HOLD and LAND
+  although its sequence numbers start again; every vehicle ends landed and disarmed.
+* GCS stopped for 5 s (SIGSTOP/SIGCONT): a stall of the GCS is not the loss of every agent; the
+  mission goes on and completes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from swarmctl.runrecord import RunLayout, final_vehicle_states, read_events
+from tests.e2e.test_swarm_flight import launched_swarm
+
+pytestmark = pytest.mark.e2e
+PY = sys.executable
+
+
+def _pids(run_dir):
+    return json.loads(RunLayout(run_dir).run_json.read_text())["pids"]
+
+
+def _all_landed_and_disarmed(run_dir) -> bool:
+    rows = final_vehicle_states(run_dir)
+    return len(rows) == 8 and all(r["armed"] == "0" and r["landed_state"] == "1"
+                                  for r in rows.values())
+
+
+def _nothing_left(info) -> list[int]:
+    return [pid for pid in info["pids"].values() if psutil.pid_exists(pid)
+            and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
+
+
+def test_gcs_killed_mid_flight_the_swarm_lands_under_a_restarted_gcs(tmp_path):
+    with launched_swarm(tmp_path) as (proc, run_dir):
+        os.kill(_pids(run_dir)["gcs"], signal.SIGKILL)
+        t_kill = time.time()
+        land = subprocess.run([PY, "-m", "swarmctl", "land", "--run", str(run_dir)],
+                              capture_output=True, text=True, timeout=60)
+        assert land.returncode == 0, land.stdout + land.stderr
+        assert "LAND" in land.stdout
+        code = proc.wait(timeout=120)
+    info = json.loads(RunLayout(run_dir).run_json.read_text())
+    assert code == 1 and info["outcome"] == "gcs-crash", info
+    assert "restarted it to land the swarm" in info["reason"]
+    assert _all_landed_and_disarmed(run_dir), final_vehicle_states(run_dir)
+    assert _nothing_left(info) == []
+    # the restarted GCS announced itself and its modes were flown although their sequence
+    # numbers restarted (a new epoch)
+    assert read_events(run_dir, "gcs-restart")
+    for i in range(1, 9):
+        log = (RunLayout(run_dir).agents / f"agent-{i}.log").read_text()
+        seqs = [int(s) for s in re.findall(r"mode '[^']+' seq (\d+) \(\w+\) scheduled", log)]
+        assert seqs and min(seqs[seqs.index(max(seqs)):]) < max(seqs), log[-1500:]
+    # landed within a bounded time of the kill (take-off altitude 3 m at ~0.5-1 m/s)
+    landed = [e["t"] for e in read_events(run_dir, "landed")]
+    assert landed and landed[-1] - t_kill < 60
+
+
+def test_a_stalled_gcs_is_not_the_loss_of_the_swarm(tmp_path):
+    with launched_swarm(tmp_path) as (proc, run_dir):
+        gcs = _pids(run_dir)["gcs"]
+        os.kill(gcs, signal.SIGSTOP)
+        time.sleep(5.0)
+        os.kill(gcs, signal.SIGCONT)
+        code = proc.wait(timeout=150)
+    info = json.loads(RunLayout(run_dir).run_json.read_text())
+    assert code == 0 and info["outcome"] == "completed", info
+    assert read_events(run_dir, "stall"), "the GCS did not notice its own stall"
+    assert not read_events(run_dir, "lost"), read_events(run_dir, "lost")
+    assert _all_landed_and_disarmed(run_dir)
