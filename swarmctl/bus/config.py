@@ -13,25 +13,24 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 from swarmctl.bus.errors import BusError
+from swarmctl.schema import invalid, load, setting, settings, to_dict
 
 MODES = ("peer", "client", "router")
 _PROTOCOLS = ("tcp/", "udp/", "quic/", "tls/", "unixsock-stream/", "ws/")
 DEFAULT_PEER_LISTEN = ("tcp/127.0.0.1:0",)
 
 
-def _check_endpoint(ep: object, where: str) -> str:
-    if not isinstance(ep, str) or not ep.startswith(_PROTOCOLS) or ":" not in ep:
-        raise BusError(
-            f"{where}: endpoint {ep!r} is not a Zenoh locator; write e.g. 'tcp/127.0.0.1:7447'"
-        )
-    return ep
+def _check_endpoints(endpoints: tuple[str, ...]) -> None:
+    for k, ep in enumerate(endpoints):
+        if not ep.startswith(_PROTOCOLS) or ":" not in ep:
+            raise invalid(f"[{k}]", f"endpoint {ep!r} is not a Zenoh locator",
+                          "write e.g. 'tcp/127.0.0.1:7447'")
 
 
-@dataclass(frozen=True)
+@settings
 class BusConfig:
     """Where this process's Zenoh session listens and connects.
 
@@ -43,27 +42,25 @@ class BusConfig:
     to the ordinary transport. The launcher sets it on the agents' neighbour links.
     """
 
-    mode: str = "peer"
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] | None = None
-    connect_timeout: float = 5.0
-    gossip: bool = True
-    lowlatency: bool = False
+    mode: str = setting("peer", choices=MODES, doc="Zenoh session mode")
+    connect: tuple[str, ...] = setting((), lone=True, check=_check_endpoints,
+                                       doc="endpoints to connect to, e.g. tcp/127.0.0.1:7447")
+    listen: tuple[str, ...] | None = setting(
+        None, lone=True, check=_check_endpoints,
+        doc="endpoints to listen on; null: tcp/127.0.0.1:0 for a peer, none for a client")
+    connect_timeout: float = setting(5.0, gt=0, units="s",
+                                     doc="bounded connectivity check when the session opens")
+    gossip: bool = setting(True, doc="peers tell each other about peers (the gossip mesh)")
+    lowlatency: bool = setting(False, doc="Zenoh's low-latency transport on links where both "
+                                           "ends ask for it")
 
     def __post_init__(self) -> None:
         if self.listen is None:  # normalise, so equal configs compare equal after a round trip
             default = DEFAULT_PEER_LISTEN if self.mode == "peer" else ()
             object.__setattr__(self, "listen", default)
-        if self.mode not in MODES:
-            raise BusError(f"bus.mode {self.mode!r} is not one of {', '.join(MODES)}")
-        for ep in self.connect:
-            _check_endpoint(ep, "bus.connect")
-        for ep in self.listen or ():
-            _check_endpoint(ep, "bus.listen")
         if self.mode == "client" and not self.connect:
-            raise BusError("bus.mode 'client' needs bus.connect: the router's endpoint(s)")
-        if not self.connect_timeout > 0:
-            raise BusError(f"bus.connect_timeout must be > 0 s, got {self.connect_timeout!r}")
+            raise invalid("connect", "mode 'client' needs the router's endpoint(s)",
+                          "add e.g. connect: [tcp/127.0.0.1:7447]")
 
     @property
     def listen_endpoints(self) -> tuple[str, ...]:
@@ -72,53 +69,12 @@ class BusConfig:
         return DEFAULT_PEER_LISTEN if self.mode == "peer" else ()
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "mode": self.mode,
-            "connect": list(self.connect),
-            "listen": list(self.listen_endpoints),
-            "connect_timeout": self.connect_timeout,
-            "gossip": self.gossip,
-            "lowlatency": self.lowlatency,
-        }
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], where: str = "bus") -> BusConfig:
-        if not isinstance(raw, Mapping):
-            raise BusError(f"{where} must be an object with mode/connect/listen")
-        unknown = set(raw) - {"mode", "connect", "listen", "connect_timeout", "gossip",
-                              "lowlatency"}
-        if unknown:
-            raise BusError(f"{where}: unknown field(s) {sorted(unknown)}; allowed: mode, connect, "
-                           "listen, connect_timeout, gossip, lowlatency")
-        if not isinstance(raw.get("lowlatency", False), bool):
-            raise BusError(f"{where}.lowlatency must be true or false, got "
-                           f"{raw['lowlatency']!r}")
-
-        def endpoints(name: str) -> tuple[str, ...] | None:
-            value = raw.get(name)
-            if value is None:
-                return None
-            if isinstance(value, str):
-                value = [value]
-            if not isinstance(value, list):
-                raise BusError(
-                    f"{where}.{name} must be a list of endpoints like 'tcp/127.0.0.1:7447'"
-                )
-            return tuple(_check_endpoint(ep, f"{where}.{name}") for ep in value)
-
-        try:
-            return cls(
-                mode=str(raw.get("mode", "peer")),
-                connect=endpoints("connect") or (),
-                listen=endpoints("listen"),
-                connect_timeout=float(raw.get("connect_timeout", 5.0)),
-                gossip=bool(raw.get("gossip", True)),
-                lowlatency=raw.get("lowlatency", False),
-            )
-        except (TypeError, ValueError) as exc:
-            raise BusError(f"{where}: {exc}") from exc
-        except BusError as exc:
-            raise BusError(f"{where}: {exc}") from None
+        """Validate a ``bus`` mapping; errors name ``where`` and the field."""
+        return load(cls, raw, path=where, error=BusError)
 
     def zenoh_config(self):  # -> zenoh.Config
         import zenoh

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from swarmctl.errors import SwarmctlError
+from swarmctl.schema import SchemaError, describe, parse_yaml, suggest
 
 __all__ = [
     "ConfigError",
@@ -30,30 +31,24 @@ __all__ = [
 ]
 
 
-class ConfigError(SwarmctlError):
-    """A configuration mistake: `source: field: what is wrong; how to fix it`."""
+class ConfigError(SwarmctlError, SchemaError):
+    """A configuration mistake: `source: field: what is wrong; how to fix it`.
 
-    def __init__(self, source: str, field: str, problem: str, fix: str = "") -> None:
-        self.source = source
-        self.field = field
-        self.problem = problem
-        self.fix = fix
-        where = f"{source}: {field}" if field else source
-        text = f"{where}: {problem}"
-        if fix:
-            text += f"; {fix}"
-        super().__init__(text)
+    Built as ``ConfigError(source, field, problem, fix)``; the schema validator
+    (swarmctl/schema.py) raises it through ``load(..., error=ConfigError)``.
+    """
 
 
 def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file; a missing file or a syntax error becomes a ConfigError."""
+    """Parse a YAML file (YAML 1.2 floats: ``1e-3`` is a number, see schema.parse_yaml); a missing
+    file or a syntax error becomes a ConfigError."""
     import yaml
 
     p = Path(path)
     if not p.is_file():
         raise ConfigError(str(p), "", "file not found", "give the path of an existing YAML file")
     try:
-        return yaml.safe_load(p.read_text(encoding="utf-8"))
+        return parse_yaml(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"
@@ -62,30 +57,16 @@ def read_yaml(path: str | Path) -> Any:
                           "fix the syntax (indentation, colons, brackets)") from None
 
 
-def _kind(value: Any) -> str:
-    if value is None:
-        return "nothing (null)"
-    if isinstance(value, bool):
-        return f"a boolean ({value})"
-    if isinstance(value, Mapping):
-        return "a mapping"
-    if isinstance(value, str):
-        return f"the text {value!r}"
-    if isinstance(value, Sequence):
-        return f"a list of {len(value)}"
-    return f"{type(value).__name__} {value!r}"
-
-
 def as_mapping(value: Any, source: str, field: str) -> Mapping[str, Any]:
     if not isinstance(value, Mapping):
-        raise ConfigError(source, field, f"expected a mapping (key: value), got {_kind(value)}",
+        raise ConfigError(source, field, f"expected a mapping (key: value), got {describe(value)}",
                           "write it as indented `key: value` lines")
     return value
 
 
 def as_list(value: Any, source: str, field: str, length: int | None = None) -> list[Any]:
     if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence):
-        raise ConfigError(source, field, f"expected a list, got {_kind(value)}",
+        raise ConfigError(source, field, f"expected a list, got {describe(value)}",
                           "write it as [a, b, ...] or as `- item` lines")
     if length is not None and len(value) != length:
         raise ConfigError(source, field, f"expected {length} entries, got {len(value)}",
@@ -96,7 +77,7 @@ def as_list(value: Any, source: str, field: str, length: int | None = None) -> l
 def as_number(value: Any, source: str, field: str, *, positive: bool = False,
               nonnegative: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(source, field, f"expected a number, got {_kind(value)}",
+        raise ConfigError(source, field, f"expected a number, got {describe(value)}",
                           "write a plain number such as 1 or -0.5")
     x = float(value)
     if not math.isfinite(x):
@@ -115,7 +96,7 @@ def as_int(value: Any, source: str, field: str, *, lo: int | None = None,
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
-            raise ConfigError(source, field, f"expected a whole number, got {_kind(value)}",
+            raise ConfigError(source, field, f"expected a whole number, got {describe(value)}",
                               "write an integer such as 3")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         rng = f"{lo}..{hi}" if lo is not None and hi is not None else (
@@ -126,7 +107,7 @@ def as_int(value: Any, source: str, field: str, *, lo: int | None = None,
 
 def as_str(value: Any, source: str, field: str, choices: Sequence[str] | None = None) -> str:
     if not isinstance(value, str):
-        raise ConfigError(source, field, f"expected text, got {_kind(value)}", "write a word")
+        raise ConfigError(source, field, f"expected text, got {describe(value)}", "write a word")
     if choices is not None and value not in choices:
         raise ConfigError(source, field, f"unknown value {value!r}",
                           f"use one of: {', '.join(choices)}")
@@ -135,7 +116,7 @@ def as_str(value: Any, source: str, field: str, choices: Sequence[str] | None = 
 
 def as_bool(value: Any, source: str, field: str) -> bool:
     if not isinstance(value, bool):
-        raise ConfigError(source, field, f"expected true or false, got {_kind(value)}",
+        raise ConfigError(source, field, f"expected true or false, got {describe(value)}",
                           "write true or false")
     return value
 
@@ -166,11 +147,7 @@ def optional(data: Mapping[str, Any], key: str, default: Any = None) -> Any:
 
 def check_keys(data: Mapping[str, Any], allowed: Sequence[str], source: str, field: str) -> None:
     """Reject unknown keys (typos), suggesting the closest allowed one."""
-    import difflib
-
     for key in data:
         if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f"did you mean `{close[0]}`?" if close else f"allowed: {', '.join(allowed)}"
             where = f"{field}.{key}" if field else str(key)
-            raise ConfigError(source, where, "unknown field", hint)
+            raise ConfigError(source, where, "unknown field", suggest(str(key), list(allowed)))

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 from swarmctl.link.errors import LinkError
+from swarmctl.schema import invalid, load, setting, settings, to_dict
 
 FLAVOURS = ("ardupilot", "px4")
 SCHEMES = ("udpin", "udpout", "udp")  # udp = udpin (pymavlink's meaning)
@@ -27,53 +27,36 @@ def parse_url(url: str, where: str = "vehicle.url") -> tuple[str, str, int]:
     return scheme, parts[1], port
 
 
-@dataclass(frozen=True)
-class VehicleConfig:
-    url: str
-    flavour: str = "ardupilot"
-    sysid: int = 1  # the vehicle's MAVLink system id (= agent id)
-    compid: int = 1
-    source_system: int = 255  # our identity on the link (a GCS-like companion)
-    source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-    heartbeat_timeout: float = 10.0
-    command_timeout: float = 2.0  # s per attempt (a starved host can delay ACKs beyond 1 s)
-    command_retries: int = 3
+def _check_url(url: str) -> None:
+    try:
+        parse_url(url, where="")
+    except LinkError as exc:
+        problem, _, fix = str(exc).strip().partition("; ")
+        raise invalid("", problem, fix) from None
 
-    def __post_init__(self) -> None:
-        parse_url(self.url)
-        if self.flavour not in FLAVOURS:
-            raise LinkError(f"vehicle.flavour {self.flavour!r} is not one of {', '.join(FLAVOURS)}")
-        for name in ("sysid", "compid", "source_system", "source_component"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or not 0 < value < 256:
-                raise LinkError(f"vehicle.{name} {value!r} must be an integer in 1..255")
-        for name in ("heartbeat_timeout", "command_timeout"):
-            if not getattr(self, name) > 0:
-                raise LinkError(f"vehicle.{name} must be > 0 s")
-        if self.command_retries < 1:
-            raise LinkError("vehicle.command_retries must be >= 1")
+
+@settings
+class VehicleConfig:
+    url: str = setting(check=_check_url, doc="MAVLink UDP URL: udpin:HOST:PORT or udpout:HOST:PORT")
+    flavour: str = setting("ardupilot", choices=FLAVOURS, doc="autopilot firmware")
+    sysid: int = setting(1, ge=1, le=255, doc="the vehicle's MAVLink system id: the agent id")
+    compid: int = setting(1, ge=1, le=255, doc="the vehicle's MAVLink component id")
+    source_system: int = setting(255, ge=1, le=255, doc="our system id on the link (a GCS-like "
+                                                        "companion)")
+    source_component: int = setting(191, ge=1, le=255,
+                                    doc="our component id (191: MAV_COMP_ID_ONBOARD_COMPUTER)")
+    heartbeat_timeout: float = setting(10.0, gt=0, units="s", doc="bounded wait for the first "
+                                                                  "HEARTBEAT")
+    command_timeout: float = setting(2.0, gt=0, units="s", doc="per attempt (a starved host can "
+                                                               "delay ACKs beyond 1 s)")
+    command_retries: int = setting(3, ge=1, doc="attempts per COMMAND_LONG")
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "url": self.url, "flavour": self.flavour, "sysid": self.sysid, "compid": self.compid,
-            "source_system": self.source_system, "source_component": self.source_component,
-            "heartbeat_timeout": self.heartbeat_timeout, "command_timeout": self.command_timeout,
-            "command_retries": self.command_retries,
-        }
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any], sysid: int, where: str = "vehicle") -> VehicleConfig:
-        if not isinstance(raw, Mapping) or "url" not in raw:
-            raise LinkError(f"{where} must be an object with at least 'url'")
-        allowed = set(cls.__dataclass_fields__)
-        unknown = set(raw) - allowed
-        if unknown:
-            raise LinkError(
-                f"{where}: unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}"
-            )
-        values = dict(raw)
-        values.setdefault("sysid", sysid)
-        try:
-            return cls(**values)
-        except TypeError as exc:
-            raise LinkError(f"{where}: {exc}") from exc
+        """Validate a ``vehicle`` mapping; ``sysid`` defaults to the agent id."""
+        if isinstance(raw, Mapping) and raw.get("sysid") is None:
+            raw = {**raw, "sysid": sysid}
+        return load(cls, raw, path=where, error=LinkError)

@@ -11,18 +11,19 @@ with R = 6378137 m and angles in radians.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+
+from swarmctl.schema import setting, settings
 
 EARTH_RADIUS = 6378137.0
 
 
-@dataclass(frozen=True)
+@settings
 class Origin:
     """The swarm frame's origin (ENU): WGS-84 latitude, longitude (deg) and altitude AMSL (m)."""
 
-    lat: float = 47.397742
-    lon: float = 8.545594
-    alt: float = 488.0
+    lat: float = setting(47.397742, ge=-90, le=90, units="deg", doc="WGS-84 latitude")
+    lon: float = setting(8.545594, ge=-180, le=180, units="deg", doc="WGS-84 longitude")
+    alt: float = setting(488.0, ge=-500, le=9000, units="m", doc="altitude above mean sea level")
 
 
 def ned_to_enu(n: float, e: float, d: float) -> tuple[float, float, float]:

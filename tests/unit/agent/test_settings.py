@@ -36,27 +36,37 @@ def test_vehicle_sysid_defaults_to_the_agent_id() -> None:
 
 
 BAD = [
-    (lambda r: r.pop("h"), r"missing field\(s\) \['h'\]"),
-    (lambda r: r.update(dimension=4), "'dimension' must be 2 or 3"),
-    (lambda r: r.update(control_period=0), "'control_period' must be > 0"),
-    (lambda r: r.update(stale_after=0.01), "'stale_after'.*shorter than one control period"),
-    (lambda r: r.update(swarm="a/b"), "field 'swarm'"),
-    (lambda r: r.update(max_speed="fast"), "'max_speed' must be a finite number"),
-    (lambda r: r.update(speed=3), r"unknown field\(s\) \['speed'\]"),
-    (lambda r: r.update(schema="swarmctl.agent/9"), "schema"),
-    (lambda r: r["row"].pop("mu"), r"field 'row'.mu is missing"),
+    (lambda r: r.pop("h"), r": h: missing; add `h`"),
+    (lambda r: r.update(dimension=4), r": dimension: unknown value 4; use one of: 2, 3"),
+    (lambda r: r.update(control_period=0), r": control_period: must be > 0, got 0; give a number "
+                                           r"in \(0, 10\] s"),
+    (lambda r: r.update(stale_after=0.01), ": stale_after: .*shorter than one control period"),
+    (lambda r: r.update(swarm="a/b"), ": swarm: swarm name 'a/b' is not a valid key chunk; use"),
+    (lambda r: r.update(max_speed="fast"), ": max_speed: expected a number, got the text 'fast'"),
+    (lambda r: r.update(speed=3), ": speed: unknown field; did you mean `max_speed`"),
+    (lambda r: r.update(schema="swarmctl.agent/9"), ": schema: .*regenerate"),
+    (lambda r: r["row"].pop("mu"), r": row: row.mu is missing; copy the row"),
     (lambda r: r["row"]["weights"].pop(), "weights must be a list of 3 numbers"),
-    (lambda r: r["vehicle"].update(url="tcp:1.2.3.4:5"), "vehicle.url"),
-    (lambda r: r["vehicle"].update(flavour="inav"), "flavour"),
-    (lambda r: r["bus"].update(mode="mesh"), "bus.mode"),
-    (lambda r: r.update(geofence={"min": [0, 0, 0]}), "geofence"),
+    (lambda r: r["vehicle"].update(url="tcp:1.2.3.4:5"), ": vehicle.url: .*write udpin:"),
+    (lambda r: r["vehicle"].update(flavour="inav"), ": vehicle.flavour: unknown value 'inav'"),
+    (lambda r: r["vehicle"].update(sysid=0), r": vehicle.sysid: must be >= 1, got 0"),
+    (lambda r: r["bus"].update(mode="mesh"), ": bus.mode: unknown value 'mesh'; use one of"),
+    (lambda r: r["bus"].update(connect=["127.0.0.1:1"]), r": bus.connect\[0\]: .*tcp/"),
+    (lambda r: r.update(geofence={"min": [0, 0, 0]}), ": geofence: needs both min and max"),
     (lambda r: r.update(geofence={"min": [0, 0, 0], "max": [1, -1, 1]}), "min < max"),
-    (lambda r: r.update(origin={"lat": 95}), "lat"),
-    (lambda r: r.update(initial_command="go"), "initial_command"),
-    (lambda r: r.update(shared_origin="yes"), "shared_origin"),
-    (lambda r: r.update(nice=25), "'nice' must be an integer in 0..19"),
-    (lambda r: r.update(realtime=99), "'realtime' must be an integer in 0..98"),
-    (lambda r: r.update(realtime=True), "'realtime' must be an integer in 0..98"),
+    (lambda r: r.update(geofence={"min": [0, 0], "max": [1, 1, 1]}),
+     r": geofence.min: expected 3 entries, got 2"),
+    (lambda r: r.update(geofence={"min": [0, 0, True], "max": [1, 1, 1]}),
+     r": geofence.min\[2\]: expected a number, got a boolean"),
+    (lambda r: r.update(origin={"lat": 95}), r": origin.lat: must be <= 90, got 95"),
+    (lambda r: r.update(altitude=float("inf")), ": altitude: expected a finite number"),
+    (lambda r: r.update(initial_command="go"), ": initial_command: unknown value 'go'"),
+    (lambda r: r.update(shared_origin="yes"), ": shared_origin: expected true or false"),
+    (lambda r: r.update(nice=25), r": nice: must be <= 19, got 25; give a whole number in "
+                                  r"\[0, 19\]"),
+    (lambda r: r.update(realtime=99), r": realtime: must be <= 98, got 99; .*SCHED_RR"),
+    (lambda r: r.update(realtime=True), ": realtime: expected a whole number, got a boolean"),
+    (lambda r: r.update(run_dir=""), ": run_dir: is empty; write a value"),
 ]
 
 
@@ -100,4 +110,4 @@ def test_cli_check_and_error_exit(tmp_path, capsys) -> None:
     raw["dimension"] = 5
     path.write_text(json.dumps(raw))
     assert main(["agent", str(path)]) == 2
-    assert "'dimension' must be 2 or 3" in capsys.readouterr().err
+    assert "dimension: unknown value 5; use one of: 2, 3" in capsys.readouterr().err

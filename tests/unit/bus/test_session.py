@@ -61,11 +61,12 @@ def test_client_without_router_raises() -> None:
 
 
 @pytest.mark.parametrize("raw, match", [
-    ({"mode": "mesh"}, "not one of"),
-    ({"mode": "client"}, "needs bus.connect"),
-    ({"connect": ["127.0.0.1:7447"]}, "not a Zenoh locator"),
-    ({"listen": 7447}, "list of endpoints"),
-    ({"conect": []}, "unknown field"),
+    ({"mode": "mesh"}, "bus.mode: unknown value 'mesh'; use one of: peer, client, router"),
+    ({"mode": "client"}, "bus.connect: mode 'client' needs the router's endpoint"),
+    ({"connect": ["127.0.0.1:7447"]}, r"bus.connect\[0\]: .* is not a Zenoh locator; write e.g."),
+    ({"listen": 7447}, r"bus.listen\[0\]: expected text, got int 7447; .*endpoints"),
+    ({"conect": []}, "bus.conect: unknown field; did you mean `connect`"),
+    ({"connect_timeout": 0}, r"bus.connect_timeout: must be > 0, got 0"),
 ])
 def test_bad_bus_configs_name_the_field(raw, match) -> None:
     with pytest.raises(BusError, match=match):
@@ -147,7 +148,7 @@ def test_lowlatency_peers_deliver_to_each_other_and_to_an_ordinary_router() -> N
     keys = SwarmKeys("unit")
     fast = dict(mode="peer", gossip=False, lowlatency=True)
     assert BusConfig.from_dict(BusConfig(**fast).to_dict()) == BusConfig(**fast)
-    with pytest.raises(BusError, match=r"bus.lowlatency must be true or false, got 'yes'"):
+    with pytest.raises(BusError, match=r"bus.lowlatency: expected true or false, got the text"):
         BusConfig.from_dict({"lowlatency": "yes"})
     # the field reaches Zenoh's config (it once did not: the transport stayed ordinary)
     setting = lambda cfg, key: json.loads(cfg.zenoh_config().get_json(key))
