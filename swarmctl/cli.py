@@ -29,8 +29,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     from swarmctl.errors import SwarmctlError
+    from swarmctl.schema import SchemaError  # a settings object built from options
 
-    errors: list[type[BaseException]] = [SwarmctlError]
+    errors: list[type[BaseException]] = [SwarmctlError, SchemaError]
     try:
         from sim.errors import SimError
 

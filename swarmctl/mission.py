@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from swarmctl.config.swarm import Mission, Phase
+from swarmctl.config.swarm import Mission, MissionPhase
 
 # Actions a phase asks the GCS to perform (the `command` of the mode message).
 FLY, HOLD, LAND = "fly", "hold", "land"
@@ -48,7 +48,7 @@ class Transition:
     abort: bool = False
 
 
-def end_reason(phase: Phase, started: float, obs: Observation) -> str | None:
+def end_reason(phase: MissionPhase, started: float, obs: Observation) -> str | None:
     """Why `phase` is over at `obs.t`, or None if it keeps running."""
     until = phase.until
     elapsed = obs.t - started
@@ -84,7 +84,7 @@ class MissionRunner:
     history: list[Transition] = field(default_factory=list)
 
     @property
-    def phase(self) -> Phase | None:
+    def phase(self) -> MissionPhase | None:
         if 0 <= self.index < len(self.mission.phases):
             return self.mission.phases[self.index]
         return None

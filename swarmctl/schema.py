@@ -248,15 +248,16 @@ def _interval(spec: Spec) -> str:
 
 
 def _bounded(value: float, spec: Spec, integer: bool) -> None:
-    for bound, op, bad in ((spec.gt, ">", value <= (spec.gt or 0)),
-                           (spec.ge, ">=", value < (spec.ge or 0)),
-                           (spec.lt, "<", value >= (spec.lt or 0)),
-                           (spec.le, "<=", value > (spec.le or 0))):
-        if bound is not None and bad:
+    rules = ((spec.gt, ">", lambda b: value > b), (spec.ge, ">=", lambda b: value >= b),
+             (spec.lt, "<", lambda b: value < b), (spec.le, "<=", lambda b: value <= b))
+    for bound, op, holds in rules:
+        if bound is not None and not holds(bound):
             kind = "a whole number" if integer else "a number"
+            span = _interval(spec)
+            span = f"in {span}" if span[0] in "([" else span
             units = f" {spec.units}" if spec.units else ""
             raise invalid("", f"must be {op} {_num(bound)}, got {_num(value)}",
-                          f"give {kind} in {_interval(spec)}{units}{_about(spec)}")
+                          f"give {kind} {span}{units}{_about(spec)}")
 
 
 def _chosen(value: Any, spec: Spec) -> None:
