@@ -53,7 +53,9 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "Field",
     "SchemaError",
+    "Spec",
     "settings",
     "setting",
     "internal",
@@ -61,6 +63,7 @@ __all__ = [
     "load",
     "check",
     "to_dict",
+    "declared_fields",
     "docs_table",
     "update_docs",
     "describe",
@@ -129,6 +132,7 @@ class Spec:
 
 
 _PLAIN = Spec()
+_MARK = "__swarmctl_settings__"  # set on the @settings classes (documented field by field)
 
 
 def setting(default: Any = MISSING, *, factory: Callable[[], Any] | Any = MISSING,
@@ -168,11 +172,14 @@ def settings(cls: type) -> type:
             own(self)
 
     cls.__post_init__ = __post_init__
+    setattr(cls, _MARK, True)
     return dataclasses.dataclass(frozen=True)(cls)
 
 
 @dataclasses.dataclass(frozen=True)
-class _Field:
+class Field:
+    """One declared field: its name, resolved type and :class:`Spec`."""
+
     name: str
     type: Any
     spec: Spec
@@ -189,7 +196,7 @@ class _Field:
 
 
 @functools.cache
-def _fields(cls: type) -> dict[str, _Field]:
+def declared_fields(cls: type) -> dict[str, Field]:
     """The file-format fields of a dataclass, in declaration order (resolved type hints)."""
     module = sys.modules.get(cls.__module__)
     hints = typing.get_type_hints(cls, vars(module) if module else None)
@@ -197,7 +204,7 @@ def _fields(cls: type) -> dict[str, _Field]:
     for f in dataclasses.fields(cls):
         spec = f.metadata.get(_KEY, _PLAIN)
         if f.init and not spec.internal:
-            out[f.name] = _Field(f.name, hints[f.name], spec, f)
+            out[f.name] = Field(f.name, hints[f.name], spec, f)
     return out
 
 
@@ -379,7 +386,7 @@ def _mapping(tp: Any, value: Any, spec: Spec, earlier: Mapping[str, Any]) -> dic
     return out
 
 
-def _value(f: _Field, value: Any, earlier: Mapping[str, Any]) -> Any:
+def _value(f: Field, value: Any, earlier: Mapping[str, Any]) -> Any:
     out = _convert(f.type, value, f.spec, earlier)
     if f.spec.check is not None and out is not None:
         f.spec.check(out)
@@ -387,7 +394,7 @@ def _value(f: _Field, value: Any, earlier: Mapping[str, Any]) -> Any:
 
 
 def _build(cls: type, raw: Any) -> Any:
-    fields = _fields(cls)
+    fields = declared_fields(cls)
     if not isinstance(raw, Mapping):
         raise invalid("", f"expected a mapping (key: value), got {describe(raw)}",
                       f"write it as key: value pairs with the fields {', '.join(fields)}")
@@ -433,7 +440,7 @@ def check(obj: Any) -> None:
     """Apply the declared field rules to ``obj`` and normalise its values in place (a list
     becomes a tuple, an integer a float where the field is a float)."""
     done: dict[str, Any] = {}
-    for name, f in _fields(type(obj)).items():
+    for name, f in declared_fields(type(obj)).items():
         value = getattr(obj, name)
         try:
             out = _value(f, value, done)
@@ -446,7 +453,8 @@ def check(obj: Any) -> None:
 
 def to_dict(obj: Any) -> dict[str, Any]:
     """The object as a JSON-able mapping that :func:`load` reads back to an equal object."""
-    return {name: _dump(getattr(obj, name), f.spec) for name, f in _fields(type(obj)).items()}
+    return {name: _dump(getattr(obj, name), f.spec)
+            for name, f in declared_fields(type(obj)).items()}
 
 
 def _dump(value: Any, spec: Spec = _PLAIN) -> Any:
@@ -491,13 +499,17 @@ def _nested(tp: Any) -> tuple[type | None, str]:
     tp, _ = _optional(tp)
     if typing.get_origin(tp) is tuple and typing.get_args(tp)[-1] is Ellipsis:
         inner, _ = _optional(typing.get_args(tp)[0])
-        return (inner, "[]") if dataclasses.is_dataclass(inner) else (None, "")
-    return (tp, "") if dataclasses.is_dataclass(tp) and isinstance(tp, type) else (None, "")
+        return (inner, "[]") if _declared(inner) else (None, "")
+    return (tp, "") if _declared(tp) else (None, "")
+
+
+def _declared(tp: Any) -> bool:
+    return isinstance(tp, type) and _MARK in vars(tp)
 
 
 def _rows(cls: type, prefix: str) -> list[tuple[str, ...]]:
     rows = []
-    for name, f in _fields(cls).items():
+    for name, f in declared_fields(cls).items():
         path = join(prefix, name)
         inner, suffix = _nested(f.type)
         if f.required:
