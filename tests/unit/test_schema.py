@@ -414,3 +414,20 @@ def test_mission_phase_defaults_are_derived() -> None:
     assert [(p.name, p.action, p.timeout) for p in m.phases] == [
         ("takeoff", "takeoff", 60.0), ("form", "mode", None), ("land", "land", None)]
     assert MissionPhase(action="hold", until=Until(elapsed=2)).name == "hold"
+
+
+def test_the_schema_module_needs_only_the_standard_library() -> None:
+    """sim/ (which imports nothing else of swarmctl) uses it too."""
+    import ast
+    import sys
+
+    tree = ast.parse((ROOT / "swarmctl" / "schema.py").read_text(encoding="utf-8"))
+    top = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            top |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            top.add(node.module.split(".")[0])
+    assert top - set(sys.stdlib_module_names) - {"__future__"} == {"yaml"}  # inside parse_yaml
+    module_level = {a.name for n in tree.body if isinstance(n, ast.Import) for a in n.names}
+    assert "yaml" not in module_level
