@@ -536,7 +536,8 @@ def docs_table(cls: type) -> str:
     """The Markdown table of ``cls``'s fields, nested settings as dotted rows."""
     lines = ["| field | type | default | range | units | doc |", "|---|---|---|---|---|---|"]
     for row in _rows(cls, ""):
-        lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |")
+        cells = (cell.replace("|", "\\|").replace("<", "&lt;") for cell in row)
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

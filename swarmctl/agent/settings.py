@@ -74,7 +74,7 @@ def _vehicle(raw: Any, earlier: Mapping[str, Any]) -> VehicleConfig:
 class AgentSettings:
     """Everything one agent needs; written by the launcher (or by hand) as one JSON file."""
 
-    swarm: str = setting(check=_swarm_name, doc="bus key chunk: swarm/<swarm>/...")
+    swarm: str = setting(check=_swarm_name, doc="bus key chunk: swarm/SWARM/...")
     dimension: int = setting(choices=(2, 3), doc="2: horizontal plane + altitude hold; 3: full 3D")
     row: AgentRow = setting(parse=_row, dump=AgentRow.to_dict,
                             doc="this agent's entry of the design's agents list "
@@ -96,7 +96,7 @@ class AgentSettings:
     origin: Origin = setting(factory=Origin, doc="swarm frame origin (ENU)")
     shared_origin: bool = setting(False, doc="true: LOCAL_POSITION_NED is already in the swarm "
                                              "frame")
-    run_dir: str = setting(".", doc="directory for agent-<id>.log/.csv/.summary.json")
+    run_dir: str = setting(".", doc="directory for agent-ID.log, .csv and .summary.json")
     neighbour_wait: float = setting(30.0, gt=0, units="s",
                                     doc="bounded wait for the neighbours' liveliness tokens")
     takeoff_timeout: float = setting(60.0, gt=0, units="s", doc="bounded take-off")

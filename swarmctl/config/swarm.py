@@ -260,7 +260,7 @@ class SwarmConfig:
     `formation` and `mission` are resolved against the folder of the file (`parse_swarm`).
     """
 
-    name: str = setting(check=_name, doc="bus key chunk: swarm/<name>/...")
+    name: str = setting(check=_name, doc="bus key chunk: swarm/NAME/...")
     formation: Path = setting(doc="the formation file, relative to this file")
     scale: float = setting(1.0, gt=0, units="m", doc="metres per p* unit")
     kappa: float = setting(1.0, gt=0, units="1/s", doc="overall speed of every mode")
