@@ -12,3 +12,9 @@ class DecodeError(BusError):
 
     Receivers catch it, count it and drop the payload; it never stops an agent.
     """
+
+
+class SecurityError(BusError):
+    """Credentials, certificates or access control of a session: a missing, unreadable or
+    world-readable file, a malformed one, an expired certificate, a refused authentication.
+    The message names the identity, the file and the fix."""
