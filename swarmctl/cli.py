@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "land": ("swarmctl.commands.land", "land every vehicle of the running swarm"),
     "plot": ("swarmctl.commands.plot", "regenerate the plots of a run directory"),
     "bench": ("swarmctl.commands.bench", "benchmarks: design, simulate, sim, swarm, all"),
+    "certs": ("swarmctl.commands.certs", "TLS certificates of the swarm: CA, per identity/host"),
 }
 
 

@@ -351,7 +351,8 @@ def _minimal(keys: Iterable[str]) -> list[str]:
 
 
 def zenoh_acl_json(policy: Policy, topology: Topology, identity: str,
-                   subjects: str = "usernames", zids: Mapping[str, str] | None = None) -> str | None:
+                   subjects: str = "usernames",
+                   zids: Mapping[str, str] | None = None) -> str | None:
     acl = zenoh_acl(policy, topology, identity, subjects, zids)
     return None if acl is None else json.dumps(acl, indent=1)
 

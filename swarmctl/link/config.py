@@ -38,6 +38,11 @@ class VehicleConfig:
     heartbeat_timeout: float = 10.0
     command_timeout: float = 2.0  # s per attempt (a starved host can delay ACKs beyond 1 s)
     command_retries: int = 3
+    # udpin: the vehicle's own HOST:PORT, the only sender accepted (None: the first valid sender)
+    peer: str | None = None
+    # MAVLink 2 signing key file (link/signing.py); None: unsigned (then anyone on the host
+    # who can reach the vehicle's port can command it)
+    signing_key: str | None = None
 
     def __post_init__(self) -> None:
         parse_url(self.url)
@@ -52,13 +57,24 @@ class VehicleConfig:
                 raise LinkError(f"vehicle.{name} must be > 0 s")
         if self.command_retries < 1:
             raise LinkError("vehicle.command_retries must be >= 1")
+        if self.peer is not None:
+            host, sep, port = str(self.peer).rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise LinkError(f"vehicle.peer {self.peer!r} is not HOST:PORT (the vehicle's own "
+                                "UDP endpoint, e.g. 127.0.0.1:14580)")
+            if parse_url(self.url)[0] != "udpin":
+                raise LinkError("vehicle.peer is for udpin links only (udpout already names the "
+                                "vehicle's address)")
+        if self.signing_key is not None and not isinstance(self.signing_key, str):
+            raise LinkError("vehicle.signing_key must be the path of a key file")
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "url": self.url, "flavour": self.flavour, "sysid": self.sysid, "compid": self.compid,
             "source_system": self.source_system, "source_component": self.source_component,
             "heartbeat_timeout": self.heartbeat_timeout, "command_timeout": self.command_timeout,
-            "command_retries": self.command_retries,
+            "command_retries": self.command_retries, "peer": self.peer,
+            "signing_key": self.signing_key,
         }
 
     @classmethod

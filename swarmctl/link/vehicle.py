@@ -2,6 +2,12 @@
 
 The only swarmctl module that imports pymavlink. It imports the ardupilotmega MAVLink 2 dialect
 directly (no mavutil: that would set MAVLINK_DIALECT for child processes and may stay on MAVLink 1).
+
+Who is heard: only the vehicle's endpoint (the transport locks to it, see link/transport.py) and
+only frames from the vehicle's system id; with ``signing_key`` (link/signing.py) only correctly
+signed MAVLink 2 frames with a timestamp newer than the last of their stream, and everything
+sent is signed. Dropped frames are counted: ``transport.spoofed``, ``unsigned``, ``badsig``,
+``foreign``, ``bad`` (:meth:`Vehicle.link_counters`).
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
 from swarmctl.link.frames import Origin, global_to_enu, ned_to_enu
+from swarmctl.link.signing import load_key, signing_timestamp
 from swarmctl.link.transport import UdpTransport
 
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate (0x0DC7)
@@ -31,6 +38,41 @@ def _one_frame(data: bytes) -> bool:
     if data[0] == 0xFD:
         return len(data) == 12 + data[1] + (13 if data[2] & 0x01 else 0)
     return data[0] == 0xFE and len(data) == 8 + data[1]
+
+
+def _signed(frame) -> bool:
+    return len(frame) > 2 and frame[0] == 0xFD and bool(frame[2] & 0x01)
+
+
+class _MAVLink(mav.MAVLink):
+    """pymavlink's parser with the signature checked before the replay timestamp, as the C
+    library's ``mavlink_signature_check`` does. pymavlink records a stream's timestamp before
+    comparing signatures, so one forged frame with a far-future timestamp would make every
+    genuine frame of that stream look like a replay (a denial of service by anyone who can
+    reach the port)."""
+
+    NEW_STREAM_WINDOW = 6000 * 1000  # a new stream may lag our clock by 60 s (10 us units)
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        import hashlib
+
+        s = self.signing
+        h = hashlib.sha256()
+        h.update(s.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = s.stream_timestamps.get(stream)
+        if last is not None and timestamp <= last:
+            return False  # a replay (or a reordered datagram)
+        if last is None and timestamp + self.NEW_STREAM_WINDOW < s.timestamp:
+            return False  # a new stream more than a minute old
+        s.stream_timestamps[stream] = timestamp
+        s.timestamp = max(s.timestamp, timestamp)
+        return True
 
 
 def _result_name(result: int) -> str:
@@ -54,10 +96,17 @@ class Vehicle:
         self.config = config
         self.origin = origin
         self.shared_origin = shared_origin
-        self.transport = UdpTransport(config.url)
-        self.mav = mav.MAVLink(None, srcSystem=config.source_system,
-                               srcComponent=config.source_component)
+        self.signing = config.signing_key is not None
+        key = load_key(config.signing_key, config.sysid) if self.signing else None
+        self.transport = UdpTransport(config.url, config.peer)
+        self.mav = _MAVLink(None, srcSystem=config.source_system,
+                            srcComponent=config.source_component)
         self.mav.robust_parsing = True
+        if key is not None:  # what mavutil's setup_signing does, on our MAVLink object
+            s = self.mav.signing
+            s.secret_key, s.sign_outgoing, s.link_id = key, True, 0
+            s.timestamp = signing_timestamp()
+            s.allow_unsigned_callback = None  # nothing unsigned is accepted from the vehicle
         self._t0 = time.monotonic()
         # telemetry (swarm frame ENU), updated by poll()
         self.position: tuple[float, float, float] | None = None
@@ -72,6 +121,8 @@ class Vehicle:
         self.acks: dict[int, tuple[int, float]] = {}  # command -> (result, monotonic time)
         self.foreign = 0  # frames from other systems
         self.bad = 0  # undecodable bytes
+        self.unsigned = 0  # with a signing key: unsigned (or MAVLink 1) frames dropped
+        self.badsig = 0  # with a signing key: wrong signature or replayed timestamp, dropped
         self.setpoints_sent = 0
         self._last_own_heartbeat = 0.0
         self.statustexts: list[str] = []
@@ -81,7 +132,10 @@ class Vehicle:
         """Read and apply every frame waiting on the socket; returns how many were applied."""
         applied = 0
         now_mono = time.monotonic()
-        for data in self.transport.recv_all():
+        transport = self.transport
+        for data, addr in transport.recv_all():
+            if not transport.admit(addr):  # read in the same batch as the frame that locked it
+                continue
             try:
                 if _one_frame(data) and self.mav.buf_len() == 0:
                     # the usual datagram (one whole frame): pymavlink's decode() without its
@@ -89,20 +143,36 @@ class Vehicle:
                     msgs = (self.mav.decode(bytearray(data)),)
                 else:
                     msgs = self.mav.parse_buffer(data) or ()
-            except Exception:  # a bad CRC/length, or pymavlink raising on a corrupt frame
-                self.bad += 1
+            except Exception as exc:  # a bad CRC/length, a bad signature, a corrupt frame
+                self._reject(str(exc), data)
                 continue
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
-                    self.bad += 1
+                    self._reject(str(msg.reason), msg.data)
                     continue
                 if msg.get_srcSystem() != self.config.sysid:
                     self.foreign += 1
                     continue
+                if not transport.locked:
+                    transport.lock(addr)  # the vehicle: from now on the link's only peer
                 self._apply(msg, now_mono)
                 applied += 1
         self._own_heartbeat(now_mono)
         return applied
+
+    def _reject(self, reason: str, frame) -> None:
+        if self.signing and "signature" in reason:
+            if _signed(frame):
+                self.badsig += 1
+            else:
+                self.unsigned += 1
+        else:
+            self.bad += 1
+
+    def link_counters(self) -> dict[str, int]:
+        """Frames and datagrams dropped on this link, by reason (for status and logs)."""
+        return {"spoofed": self.transport.spoofed, "unsigned": self.unsigned,
+                "badsig": self.badsig, "foreign": self.foreign, "bad": self.bad}
 
     def _apply(self, msg, now_mono: float) -> None:
         mid = msg.get_msgId()
@@ -147,6 +217,9 @@ class Vehicle:
 
     # ------------------------------------------------------------------ send
     def _send(self, msg) -> bool:
+        if self.signing:  # keep the signing clock at least the wall clock (an idle link's
+            s = self.mav.signing  # timestamps must not fall a minute behind the vehicle's)
+            s.timestamp = max(s.timestamp, signing_timestamp())
         return self.transport.send(msg.pack(self.mav))
 
     def _boot_ms(self) -> int:

@@ -23,7 +23,7 @@ class FakeVehicle:
     def __init__(self, client_port: int, sysid: int = 1, flavour: str = "ardupilot",
                  home=(0.0, 0.0, 0.0), refuse: frozenset[int] = frozenset(),
                  silent: bool = False, rate: float = 50.0,
-                 mute: frozenset[int] = frozenset()) -> None:
+                 mute: frozenset[int] = frozenset(), key: bytes | None = None) -> None:
         self.sysid = sysid
         self.flavour = flavour
         self.refuse = refuse
@@ -36,6 +36,12 @@ class FakeVehicle:
         self.client = ("127.0.0.1", client_port)
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.mav.robust_parsing = True
+        self.rejected = 0  # frames refused (with a key: unsigned or wrongly signed)
+        self.signed_received = 0
+        if key is not None:  # a signing vehicle: signs everything, accepts only signed frames
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
         self.p = list(home)  # ENU
         self.v = [0.0, 0.0, 0.0]
         self.armed = False
@@ -67,6 +73,10 @@ class FakeVehicle:
             try:
                 data, addr = self.sock.recvfrom(65535)
                 for msg in self.mav.parse_buffer(data) or ():
+                    if msg.get_type() == "BAD_DATA":
+                        self.rejected += 1
+                        continue
+                    self.signed_received += bool(getattr(msg, "_signed", False))
                     self._handle(msg)
             except (TimeoutError, BlockingIOError):
                 pass
