@@ -53,8 +53,7 @@ def read_private(path: str | os.PathLike) -> bytes:
         raise PrivateFileError(f"{p} is not a regular file")
     mode = stat.S_IMODE(st.st_mode)
     if mode & 0o077:
-        raise PrivateFileError(
-            f"{p} has mode {mode:04o}: readable by other users; run `chmod 600 {p}`")
+        raise PrivateFileError(f"{p} has mode {mode:04o}: readable by other users")
     try:
         return p.read_bytes()
     except OSError as exc:
