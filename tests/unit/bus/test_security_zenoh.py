@@ -209,3 +209,38 @@ def test_the_generated_acl_is_what_the_sessions_enforce(swarm) -> None:
     assert subjects["agent-5"] == {"id": "agent-5", "usernames": ["agent-5"]}
     assert subjects["gcs"] == {"id": "gcs", "zids": [swarm["sec"]["gcs"].credentials.zid]}
     assert acl["default_permission"] == "deny" and set(subjects) == {"agent-5", "gcs"}
+
+
+def test_an_external_router_checks_everyone_the_gcs_included(tmp_path) -> None:
+    """`bus.mode: client` with a router: the GCS is one of its clients; the router relays the
+    GCS's mode to the agents and the operator's requests to the GCS, and nothing forbidden."""
+    policy = Policy.for_swarm(NAME, [1, 2])
+    files = create_run_credentials(tmp_path / "z", policy, Topology.external_router(policy))
+    sec = {ident: SessionSecurity.load(ident, p) for ident, p in files.items()}
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = open_as("router", sec["router"], listen=[ep])
+    gcs = open_as("client", sec["gcs"], connect=[ep])
+    a1 = open_as("client", sec["agent-1"], connect=[ep])
+    a2 = open_as("client", sec["agent-2"], connect=[ep])
+    op = open_as("client", sec["operator"], connect=[ep])
+    q = gcs.declare_queryable(f"{ROOT}/gcs/request",
+                              lambda query: query.reply(f"{ROOT}/gcs/request", b"relayed-ok"))
+    at1 = Inbox(a1, f"{ROOT}/mode", f"{ROOT}/agent/2/state")
+    at_gcs = Inbox(gcs, f"{ROOT}/**")
+    try:
+        assert deliver(gcs, f"{ROOT}/mode", b"gcs-mode", at1)
+        assert deliver(a2, f"{ROOT}/agent/2/state", b"2-state", at1)  # through the router
+        op.put(f"{ROOT}/cmd", b"op-land")  # then a request on the same link: the canary
+        deadline = time.monotonic() + 10
+        while replies(op, f"{ROOT}/gcs/request") != [b"relayed-ok"]:
+            assert time.monotonic() < deadline, "the operator's request never reached the GCS"
+        assert replies(a2, f"{ROOT}/gcs/request") == []
+        a2.put(f"{ROOT}/mode", b"2-mode")
+        assert deliver(a2, f"{ROOT}/agent/2/status", b"2-canary", at_gcs)
+        assert not {b"2-mode", b"op-land"} & (at1.payloads() | at_gcs.payloads())
+    finally:
+        at1.close()
+        at_gcs.close()
+        q.undeclare()
+        for s in (op, a2, a1, gcs, router):
+            s.close()
