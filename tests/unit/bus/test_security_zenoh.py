@@ -134,15 +134,15 @@ def test_only_the_operator_may_query_gcs_request(swarm) -> None:
 def test_the_operator_may_not_publish_commands(swarm) -> None:
     inbox = Inbox(swarm["gcs"], f"{ROOT}/**")
     op = open_as("client", swarm["sec"]["operator"], connect=[swarm["hub"]])
-    probe = open_as("client", foreign(swarm["sec"]["agent-4"]), connect=[swarm["hub"]])
     try:
         op.put(f"{ROOT}/mode", b"op-mode")
         op.put(f"{ROOT}/cmd", b"op-land")
-        time.sleep(0.2)
-        assert deliver(probe, f"{ROOT}/agent/4/status", b"probe", inbox)
+        # the canary: a request on the same link, answered by the same session after the puts
+        assert replies(op, f"{ROOT}/gcs/request") == [b"gcs-ok"]
+        # subscriber callbacks run on their own thread: give a delivered put time to show
+        assert not inbox.wait_for(b"op-land", 0.3)
         assert not {b"op-mode", b"op-land"} & inbox.payloads()
     finally:
-        probe.close()
         op.close()
         inbox.close()
 
