@@ -9,6 +9,8 @@ costs on loopback.
    across the variants; then ``--burst`` messages unpaced, where Zenoh batches and the cost
    per message is the marginal one (wake-ups shared), which shows the ACL's share best.
    The ACL is the GCS hub's of a ``--agents`` swarm (every agent a subject with its own rules).
+3. MAVLink 2 signing on the agent's link: encode and decode of GLOBAL_POSITION_INT, unsigned and
+   signed (best of 15 x 2000).
 """
 
 from __future__ import annotations
@@ -210,6 +212,35 @@ def bench_route(variant: str, secs: dict, messages: int, rate: float) -> dict:
                                                                                     delivered), 1)}
 
 
+def bench_signing(n: int = 2000, reps: int = 15) -> dict[str, tuple[float, float]]:
+    """(encode us, decode us) per frame, unsigned and signed, on the link's parser."""
+    import hashlib
+
+    from swarmctl.link.signing import signing_timestamp
+    from swarmctl.link.vehicle import _MAVLink
+
+    key = hashlib.sha256(b"bench-signing-passphrase").digest()
+    best: dict[str, list[float]] = {}
+    for _ in range(reps):
+        for name, k in (("unsigned", None), ("signed", key)):
+            tx, rx = _MAVLink(None, 1, 1), _MAVLink(None, 255, 191)
+            for m in (tx, rx):
+                if k is not None:
+                    m.signing.secret_key, m.signing.timestamp = k, signing_timestamp()
+            tx.signing.sign_outgoing = k is not None
+            msg = tx.global_position_int_encode(0, 473977000, 85455000, 500000, 0, 0, 0, 0, 0)
+            t0 = time.perf_counter()
+            frames = [bytearray(msg.pack(tx)) for _ in range(n)]
+            enc = (time.perf_counter() - t0) / n
+            t0 = time.perf_counter()
+            for f in frames:
+                rx.decode(f)
+            dec = (time.perf_counter() - t0) / n
+            b = best.setdefault(name, [enc, dec])
+            best[name] = [min(b[0], enc), min(b[1], dec)]
+    return {k: (round(1e6 * v[0], 1), round(1e6 * v[1], 1)) for k, v in best.items()}
+
+
 def run(args: argparse.Namespace) -> int:
     variants = [v for v in args.variants.split(",") if v]
     unknown = set(variants) - set(VARIANTS)
@@ -239,6 +270,8 @@ def run(args: argparse.Namespace) -> int:
                 cells.append(f"{med:g} ({spread})" + (f" lost {lost}" if lost else ""))
             print(f"{v:12} {o['router_open_s']:>13} {o['client_open_ms']:>14} "
                   f"{o['peer_open_ms']:>12}  {cells[0]:>16}  {cells[1]:>16}", flush=True)
+    for name, (enc, dec) in bench_signing().items():
+        print(f"MAVLink GLOBAL_POSITION_INT {name:8}: encode {enc} us, decode {dec} us")
     return 0
 
 
