@@ -29,6 +29,7 @@ import zenoh
 
 from swarmctl.bus.config import BusConfig
 from swarmctl.bus.errors import BusError
+from swarmctl.bus.security import SessionSecurity
 
 OnMessage = Callable[[str, bytes], None]
 
@@ -208,12 +209,20 @@ def _quietly(close: Callable[[], None]) -> None:
         pass
 
 
-def connect(config: BusConfig, check: bool = True, what: str = "the bus") -> Bus:
+def connect(config: BusConfig, check: bool = True, what: str = "the bus",
+            security: SessionSecurity | None = None) -> Bus:
     """Open a session (the caller closes it: prefer ``with open_bus(...)``). With ``check`` and
-    connect endpoints, wait up to ``connect_timeout`` for a remote session."""
+    connect endpoints, wait up to ``connect_timeout`` for a remote session. ``security``: this
+    process's identity (credentials, TLS, access control; swarmctl/bus/security.py); a refusal
+    names the identity, its files and the fix."""
+    conf = config.zenoh_config()
+    if security is not None:
+        security.apply(conf)
     try:
-        session = zenoh.open(config.zenoh_config())
+        session = zenoh.open(conf)
     except zenoh.ZError as exc:
+        if security is not None:
+            raise security.refused(config.connect, exc) from None
         raise BusError(
             f"{what}: cannot open a Zenoh {config.mode} session (connect={list(config.connect)}, "
             f"listen={list(config.listen_endpoints)}): {exc}; check the endpoints and that the "
@@ -222,6 +231,11 @@ def connect(config: BusConfig, check: bool = True, what: str = "the bus") -> Bus
     try:
         if check and config.connect:
             bus.wait_connected(config.connect_timeout)
+    except BusError as exc:
+        bus.close()
+        if security is not None:
+            raise security.refused(config.connect, exc) from None
+        raise
     except BaseException:
         bus.close()
         raise
@@ -229,9 +243,10 @@ def connect(config: BusConfig, check: bool = True, what: str = "the bus") -> Bus
 
 
 @contextlib.contextmanager
-def open_bus(config: BusConfig, check: bool = True, what: str = "the bus") -> Iterator[Bus]:
+def open_bus(config: BusConfig, check: bool = True, what: str = "the bus",
+             security: SessionSecurity | None = None) -> Iterator[Bus]:
     """``with open_bus(cfg) as bus:`` — see :func:`connect`; the session always closes."""
-    bus = connect(config, check, what)
+    bus = connect(config, check, what, security)
     try:
         yield bus
     finally:

@@ -35,6 +35,13 @@ def _check_url(url: str) -> None:
         raise invalid("", problem, fix) from None
 
 
+def _check_peer(peer: str) -> None:
+    host, sep, port = peer.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise invalid("", f"{peer!r} is not HOST:PORT",
+                      "give the vehicle's own UDP endpoint, e.g. 127.0.0.1:14580")
+
+
 @settings
 class VehicleConfig:
     url: str = setting(check=_check_url, doc="MAVLink UDP URL: udpin:HOST:PORT or udpout:HOST:PORT")
@@ -50,6 +57,16 @@ class VehicleConfig:
     command_timeout: float = setting(2.0, gt=0, units="s", doc="per attempt (a starved host can "
                                                                "delay ACKs beyond 1 s)")
     command_retries: int = setting(3, ge=1, doc="attempts per COMMAND_LONG")
+    peer: str | None = setting(None, check=_check_peer,
+                               doc="udpin: the vehicle's own HOST:PORT, the only sender accepted "
+                                   "(null: the first valid frame's sender)")
+    signing_key: str | None = setting(None, doc="MAVLink 2 signing key file (link/signing.py); "
+                                                "null: unsigned")
+
+    def __post_init__(self) -> None:
+        if self.peer is not None and parse_url(self.url)[0] != "udpin":
+            raise invalid("peer", "is for udpin links only",
+                          "remove it: a udpout URL already names the vehicle's address")
 
     def to_dict(self) -> dict[str, Any]:
         return to_dict(self)
