@@ -240,6 +240,8 @@ def agent_settings(plan: RunPlan, i: int):
         # the launcher puts the agents under real-time scheduling once all are airborne
         # (Launcher._agents_realtime); a standalone agent can ask for it from its take-off
         nice=agent_nice(plan.n), realtime=0,
+        gcs_lost_after=cfg.failsafe.gcs_lost_after, gcs_land_after=cfg.failsafe.gcs_land_after,
+        reacquire_speed=cfg.failsafe.reacquire_speed,
     )
 
 

@@ -92,7 +92,9 @@ class AgentRuntime:
         self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
         self.ctl = Controller(s.row, s.h, s.dimension, s.control_period, s.stale_after,
                               s.limits(), Command.FLY if s.initial_command == "fly"
-                              else Command.HOLD)
+                              else Command.HOLD, gcs_lost_after=s.gcs_lost_after,
+                              gcs_land_after=s.gcs_land_after,
+                              reacquire_speed=s.reacquire_speed)
         self.realtime = RealtimeLevels(round(1.0 / s.control_period), self.log, s.nice)
         self.loop: ControlLoop | None = None
         self.seq = self.status_seq = 0

@@ -113,11 +113,24 @@ class AgentSettings:
                                             "for many agents on one host")
     realtime: int = setting(0, ge=0, le=98, doc="SCHED_RR priority from take-off on; 0 = "
                                                 "ordinary scheduling")
+    gcs_lost_after: float = setting(0.0, ge=0, units="s",
+                                    doc="in flight, no ground station heard for this long -> "
+                                        "hold; 0: no check")
+    gcs_land_after: float = setting(0.0, ge=0, units="s",
+                                    doc="in flight, no ground station heard for this long -> "
+                                        "land; 0: no check")
+    reacquire_speed: float = setting(0.0, ge=0, units="m/s",
+                                     doc="speed limit right after a forced hold ends, ramping "
+                                         "up to max_speed over 5 s; 0: no ramp")
 
     def __post_init__(self) -> None:
         if self.stale_after < self.control_period:
             raise invalid("stale_after", f"{self.stale_after:g} s is shorter than one control "
                           f"period ({self.control_period:g} s)", "make it several periods")
+        if self.gcs_land_after and self.gcs_lost_after > self.gcs_land_after:
+            raise invalid("gcs_land_after", f"{self.gcs_land_after:g} s is shorter than "
+                          f"gcs_lost_after ({self.gcs_lost_after:g} s)",
+                          "hold first, land later: make it longer")
 
     @property
     def id(self) -> int:

@@ -224,6 +224,30 @@ class Control:
                           "after its activation tick", "raise it")
 
 
+@settings
+class Failsafe:
+    """What each agent does on its own when it cannot hear the ground station (ArduPilot's
+    FS_GCS_TIMEOUT, PX4's COM_DL_LOSS_T): the GCS re-publishes its mode every second."""
+
+    gcs_lost_after: float = setting(5.0, ge=0, units="s",
+                                    doc="no ground station heard for this long -> hold; 0: off")
+    gcs_land_after: float = setting(20.0, ge=0, units="s",
+                                    doc="no ground station heard for this long -> land; 0: off")
+    reacquire_speed: float = setting(1.0, ge=0, units="m/s",
+                                     doc="speed limit right after a forced hold (stale "
+                                         "neighbour, lost link) ends, ramping up over 5 s")
+
+    def __post_init__(self) -> None:
+        if self.gcs_land_after and self.gcs_lost_after > self.gcs_land_after:
+            raise invalid("gcs_land_after", f"{self.gcs_land_after:g} s is shorter than "
+                          f"gcs_lost_after ({self.gcs_lost_after:g} s)",
+                          "hold first, land later: make it longer")
+        if 0 < self.gcs_lost_after < 2.0:
+            raise invalid("gcs_lost_after", f"{self.gcs_lost_after:g} s is under two of the "
+                          "GCS's 1 s heartbeats: one lost message would hold the swarm",
+                          "make it at least 2 s")
+
+
 def _zenoh_endpoints(endpoints: tuple[str, ...]) -> None:
     for k, ep in enumerate(endpoints):
         if "/" not in ep:
@@ -267,6 +291,8 @@ class SwarmConfig:
     vehicles: Vehicles = setting(factory=Vehicles, doc="the vehicles")
     control: Control = setting(factory=Control, doc="the agents' control loop")
     bus: Bus = setting(factory=Bus, doc="the Zenoh bus")
+    failsafe: Failsafe = setting(factory=Failsafe, doc="the agents' own ground-station-loss "
+                                                       "failsafe")
     mission: Path | None = setting(None, doc="default mission of `swarmctl run`, relative to "
                                              "this file")
     source: str = internal("")
