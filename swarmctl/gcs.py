@@ -88,6 +88,7 @@ class AgentView:
     lost: bool = False
     stale_reported: frozenset[int] = frozenset()
     vehicle_lost_since: float | None = None
+    was_airborne: bool = False
 
 
 @dataclass
@@ -211,6 +212,7 @@ class GroundStation:
             self.drops.drop(f"status of unknown agent {s.id}")
             return
         view.status, view.status_rx = s, time.time()
+        view.was_airborne |= s.phase in AIRBORNE_PHASES
         self.recorder.status(s)
 
     def on_presence(self, key: str, alive: bool) -> None:
@@ -358,8 +360,11 @@ class GroundStation:
         processes start on a loaded host statuses can pause for seconds, and a dead process is
         caught by its liveliness token anyway. Landed agents are not lost."""
         st = v.status
-        if done or self.landing:
+        if self.landing:
             return None
+        if done:  # down while the mission flies: its own failsafe, or a crash after landing
+            return (f"it stopped flying on its own ({st.phase.name})"
+                    if v.was_airborne else None)
         if v.seen_alive and not v.alive:
             return "liveliness token gone"
         if st is not None and st.phase in AIRBORNE_PHASES and not fresh:

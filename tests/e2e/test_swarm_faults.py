@@ -81,3 +81,29 @@ def test_a_stalled_gcs_is_not_the_loss_of_the_swarm(tmp_path):
     assert read_events(run_dir, "stall"), "the GCS did not notice its own stall"
     assert not read_events(run_dir, "lost"), read_events(run_dir, "lost")
     assert _all_landed_and_disarmed(run_dir)
+
+
+def test_agents_land_on_their_own_without_a_ground_station(tmp_path):
+    """The GCS stops answering (SIGSTOP) for longer than gcs_land_after: every agent holds after
+    gcs_lost_after and lands after gcs_land_after by itself; the resumed GCS reports it."""
+    failsafe = "failsafe: {gcs_lost_after: 2, gcs_land_after: 5}\n"
+    with launched_swarm(tmp_path, failsafe) as (proc, run_dir):
+        gcs = _pids(run_dir)["gcs"]
+        os.kill(gcs, signal.SIGSTOP)
+        t_stop = time.time()
+        try:
+            deadline = time.monotonic() + 40
+            while not _all_landed_and_disarmed(run_dir) and time.monotonic() < deadline:
+                time.sleep(0.5)
+            t_down = time.time()
+        finally:
+            os.kill(gcs, signal.SIGCONT)
+        assert _all_landed_and_disarmed(run_dir), final_vehicle_states(run_dir)
+        assert t_down - t_stop < 5 + 25  # gcs_land_after + the descent from 3 m, bounded
+        code = proc.wait(timeout=120)
+    for i in range(1, 9):
+        log = (RunLayout(run_dir).agents / f"agent-{i}.log").read_text()
+        assert "no ground station heard for" in log and "failsafe: no ground station" in log
+    info = json.loads(RunLayout(run_dir).run_json.read_text())
+    assert code == 1 and info["outcome"] == "aborted", info  # truthful: not "completed"
+    assert any("stopped flying on its own" in e["reason"] for e in read_events(run_dir, "lost"))

@@ -47,7 +47,7 @@ phases:
 """
 
 
-def _write_inputs(d: Path) -> tuple[Path, dict | None]:
+def _write_inputs(d: Path, extra: str = "") -> tuple[Path, dict | None]:
     design = None
     h = ""
     if e1_available():
@@ -62,7 +62,7 @@ def _write_inputs(d: Path) -> tuple[Path, dict | None]:
     cfg.write_text(
         f"name: e2e8\nformation: {formation}\nmission: mission.yaml\nscale: 4.0\n"
         "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 3, min_separation: 3, "
-        "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n")
+        "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n" + extra)
     return cfg, design
 
 
@@ -118,10 +118,11 @@ def bad_inputs(run_dir: Path) -> dict:
 
 
 @contextlib.contextmanager
-def launched_swarm(d: Path):
-    """`swarmctl run` of the 8-agent test swarm in d, once it flies consensus; stopped on exit."""
+def launched_swarm(d: Path, extra: str = ""):
+    """`swarmctl run` of the 8-agent test swarm in d (`extra`: more lines of its config), once
+    it flies consensus; stopped on exit."""
     run_dir = d / "run"
-    cfg, design = _write_inputs(d)
+    cfg, design = _write_inputs(d, extra)
     group = ProcessGroup()
     log = open(d / "launcher.log", "w")
     try:
