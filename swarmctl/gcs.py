@@ -489,17 +489,21 @@ class GroundStation:
         if time.monotonic() - self.last_publish >= 1.0:
             with self.lock:
                 self._publish_mode()
-        if self.landing:  # done when every agent says it is down, or its process is gone
-            everyone = all(
-                (v.status is not None and v.status.phase in DONE_PHASES)
-                or (v.seen_alive and not v.alive)
-                for v in self.agents.values()
-            )
-            if everyone:
-                self.recorder.event("landed", reason="every agent landed or gone")
-                self.final_reason = "landed"
-                return not self.options.exit_when_done
+        if self._nobody_flying():
+            self.recorder.event("landed", reason="every agent landed or gone")
+            self.final_reason = "landed"
+            return not self.options.exit_when_done
         return True
+
+    def _nobody_flying(self) -> bool:
+        """Whether the run is over for the GCS: every agent says it is down, or its process is
+        gone — once landing, or in any phase once every agent has been seen (agents that landed
+        on their own failsafe leave nothing to command)."""
+        down = [(v.status is not None and v.status.phase in DONE_PHASES)
+                or (v.seen_alive and not v.alive) for v in self.agents.values()]
+        if self.landing:
+            return all(down)
+        return all(down) and all(v.seen_alive for v in self.agents.values())
 
     # ------------------------------------------------------------------ process
     def bus_config(self) -> BusConfig:
