@@ -1,9 +1,11 @@
 """The root of every error a user can act on.
 
 Each layer raises its own subclass (FormationError, ConfigError, BusError, LinkError, ...);
-the CLI prints them as one clear message with no traceback.
+the CLI prints them as one clear message with no traceback. The class is defined in the bottom
+layer (swarmctl/formation/errors.py, which imports nothing) so that the mathematics can subclass
+it without importing anything above itself; this is the name every other layer uses.
 """
 
+from swarmctl.formation.errors import SwarmctlError
 
-class SwarmctlError(Exception):
-    """An error with a message that tells the user what was wrong, where, and how to fix it."""
+__all__ = ["SwarmctlError"]

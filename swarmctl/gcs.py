@@ -47,8 +47,11 @@ from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.session import open_bus
 from swarmctl.config.swarm import Mission, SwarmConfig
 from swarmctl.errors import SwarmctlError
+from swarmctl.formation.document import Design
+from swarmctl.formation.motion import AffineField
+from swarmctl.formation.shape import formation_size, shape_error
 from swarmctl.mission import FLY, HOLD, LAND, MissionRunner, Observation, Transition
-from swarmctl.modes import FORM, Field, ModeBook, ModeError, activation_time
+from swarmctl.modes import FORM, ModeBook, ModeError, activation_time, flown_h
 from swarmctl.runrecord import RunRecorder
 
 AIRBORNE_PHASES = (Phase.FLYING, Phase.HOLD)
@@ -58,17 +61,6 @@ _COMMANDS = {FLY: Command.FLY, HOLD: Command.HOLD, LAND: Command.LAND}
 
 class GcsError(SwarmctlError):
     """A ground-station problem the user can fix (design file, bus endpoint, mission)."""
-
-
-def flown_h(config: SwarmConfig, design: dict[str, Any]) -> float:
-    """The gain h the agents fly: the config's control.h, else the design's recommendation."""
-    return float(config.control.h if config.control.h is not None else design["gain"]["h"])
-
-
-def formation_size(P: np.ndarray) -> float:
-    """RMS distance of the agents to their centroid (m): sqrt(1/n sum_i |p_i - p_bar|^2)."""
-    P = np.asarray(P, dtype=float)
-    return float(np.sqrt(((P - P.mean(axis=0)) ** 2).sum(axis=1).mean()))
 
 
 @dataclass
@@ -103,7 +95,7 @@ class GroundStation:
     """The GCS of one swarm. `run()` blocks until the mission is over or SIGTERM/SIGINT."""
 
     config: SwarmConfig
-    design: dict[str, Any]
+    design: Design
     mission: Mission
     options: GcsOptions
     book: ModeBook = field(init=False)
@@ -115,10 +107,10 @@ class GroundStation:
     def __post_init__(self) -> None:
         self.book = ModeBook(self.design, self.config.kappa, h=flown_h(self.config, self.design))
         self.keys = SwarmKeys(self.config.name)
-        n = int(self.design["n"])
+        n = self.design.n
         self.agents = {i: AgentView(i) for i in range(1, n + 1)}
-        self.reference = np.asarray(self.design["reference"], dtype=float)
-        self.m = int(self.design["dimension"])
+        self.reference = np.asarray(self.design.reference, dtype=float)
+        self.m = self.design.dimension
         self.period = 1.0 / self.config.control.rate_hz
         self.runner = MissionRunner(self.mission)
         self.lock = threading.RLock()
@@ -129,7 +121,7 @@ class GroundStation:
         # Until the mission starts: the zero field, fly (agents acquire the shape after take-off).
         self.mode = ModeCommand(0, time.time(), 0.0, FORM, Command.FLY, zero,
                                 tuple(0.0 for _ in range(self.m)))
-        self.mode_field = Field(FORM, zero, self.mode.t)
+        self.mode_field = AffineField.zero(self.m)
         self.phase_kappa: float | None = None
         self.last_publish = 0.0
         self.bus = None
@@ -149,17 +141,18 @@ class GroundStation:
         with self.lock:
             if command == FLY:
                 f = self.book.resolve(name, params, kappa)
-            else:  # hold / land keep the field for the record; agents ignore it
-                f = self.mode_field
+            else:  # hold / land keep the mode and its field for the record; agents ignore it
+                f, name = self.mode_field, self.mode.name
             now = time.time()
             at = activation_time(now, self.period, self.config.control.activation_margin)
-            self.mode = ModeCommand(self.mode.seq + 1, now, at, f.name, _COMMANDS[command],
-                                    f.T, f.t)
+            T, t = f.T.tolist(), f.t.tolist()
+            self.mode = ModeCommand(self.mode.seq + 1, now, at, name, _COMMANDS[command],
+                                    tuple(map(tuple, T)), tuple(t))
             self.mode_field = f
             self._publish_mode()
-            self.recorder.event("mode", seq=self.mode.seq, name=f.name, command=command,
+            self.recorder.event("mode", seq=self.mode.seq, name=name, command=command,
                                 params=params or {}, activate_at=at, issued=now,
-                                field_T=[list(r) for r in f.T], field_t=list(f.t), reason=reason)
+                                field_T=T, field_t=t, reason=reason)
             return self.mode
 
     def _publish_mode(self) -> None:
@@ -239,7 +232,7 @@ class GroundStation:
                 self.land("operator request")
                 message = "landing every agent"
             elif req.kind == RequestKind.HOLD:
-                self.switch(self.mode_field.name, None, HOLD, reason="operator request")
+                self.switch(self.mode.name, None, HOLD, reason="operator request")
                 self._operator_override("hold")
                 message = "holding"
             elif req.kind == RequestKind.GET_MODE:
@@ -265,7 +258,7 @@ class GroundStation:
         """A warning when the new field would exceed the speed limit at the current formation:
         per-agent clipping distorts the shape (a lower kappa scales the whole swarm instead)."""
         P, _ = self.positions()
-        if P is None or "agents" not in self.design:
+        if P is None:
             return ""
         v = self.book.predicted_velocities(self.mode_field, P)
         speed = np.linalg.norm(v, axis=1)
@@ -280,7 +273,7 @@ class GroundStation:
     def land(self, reason: str) -> None:
         with self.lock:
             if self.mode.command != Command.LAND:
-                self.switch(self.mode_field.name, None, LAND, reason=reason)
+                self.switch(self.mode.name, None, LAND, reason=reason)
             if not self.runner.finished or self.manual:
                 self.runner.index = len(self.mission.phases)
                 self.runner.aborted = True
@@ -300,10 +293,8 @@ class GroundStation:
         P, _ = self.positions()
         err = size = None
         if P is not None:
-            from swarmctl.formation.shape import shape_error
-
             err = shape_error(self.reference, P)
-            size = formation_size(P)
+            size = float(formation_size(P))
         alive = airborne = landed = 0
         lost: list[int] = []
         for v in self.agents.values():
@@ -364,7 +355,7 @@ class GroundStation:
             if self.mission.on_agent_lost == "land" or self.runner.command() == LAND:
                 self.land(tr.reason)
             else:
-                self.switch(self.mode_field.name, None, HOLD, reason=tr.reason)
+                self.switch(self.mode.name, None, HOLD, reason=tr.reason)
             return
         phase = self.runner.phase
         if phase is None:
@@ -375,9 +366,9 @@ class GroundStation:
                             reason=f"phase {phase.name}")
             except ModeError as exc:  # validated before take-off; defensive
                 self.recorder.event("refused", name=phase.mode, reason=str(exc))
-                self.switch(self.mode_field.name, None, HOLD, reason=str(exc))
+                self.switch(self.mode.name, None, HOLD, reason=str(exc))
         elif phase.action == "hold":
-            self.switch(self.mode_field.name, None, HOLD, reason=f"phase {phase.name}")
+            self.switch(self.mode.name, None, HOLD, reason=f"phase {phase.name}")
         elif phase.action == "land":
             self.land(f"phase {phase.name}")
 

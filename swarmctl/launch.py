@@ -28,7 +28,8 @@ import numpy as np
 from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
-from swarmctl.modes import ModeBook, ModeError
+from swarmctl.formation.document import Design
+from swarmctl.modes import FORM, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir
 from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
@@ -123,16 +124,12 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def compute_design(formation_path: Path) -> dict[str, Any]:
+def compute_design(formation_path: Path) -> Design:
     """The design document of a formation file (docs/design-json.md), computed once per run."""
     from swarmctl.config.formation import load_formation
     from swarmctl.formation.design import design_formation
 
-    return json.loads(json.dumps(design_formation(load_formation(formation_path)).to_json()))
-
-
-def n_agents(design: dict[str, Any]) -> int:
-    return int(design["n"])
+    return design_formation(load_formation(formation_path)).document
 
 
 def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
@@ -146,11 +143,26 @@ def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
             raise LaunchError(f"{source}: phases[{i}] ({phase.name}): {exc}") from None
 
 
+def check_control_period(config: SwarmConfig, mission: Mission, book: ModeBook) -> None:
+    """Refuse a swarm whose agents could not keep the shape at their control period: the zero
+    field `form` (flown from take-off) and every mode of the mission, at the flown h."""
+    fields = {FORM: book.resolve(FORM)}
+    for phase in mission.phases:
+        if phase.action == "mode":
+            f = book.resolve(phase.mode, phase.param_dict, phase.kappa)
+            label = phase.mode if fields.get(phase.mode, f) == f else \
+                f"{phase.mode} (phase {phase.name})"
+            fields[label] = f
+    problem = book.period_problem(fields, 1.0 / config.control.rate_hz)
+    if problem is not None:
+        raise LaunchError(f"{config.source}: control: {problem}")
+
+
 @dataclass(frozen=True)
 class RunPlan:
     config: SwarmConfig
     mission: Mission
-    design: dict[str, Any]
+    design: Design
     run_dir: Path
     hub: str  # the GCS's Zenoh listen endpoint
     homes: np.ndarray  # (n, 2) east, north
@@ -161,7 +173,7 @@ class RunPlan:
 
     @property
     def n(self) -> int:
-        return int(self.design["n"])
+        return self.design.n
 
     @property
     def layout(self) -> RunLayout:
@@ -176,25 +188,24 @@ class RunPlan:
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
-            run_dir: str | Path | None = None, design: dict[str, Any] | None = None,
+            run_dir: str | Path | None = None, design: Design | None = None,
             runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
     config = load_swarm(config_path)
     mpath = Path(mission_path) if mission_path else config.mission
     if design is None:
         design = compute_design(config.formation)
     if mode is not None or mpath is None:
-        mission = default_mission(mode, duration, takeoff_timeout=60.0 + 1.0 * n_agents(design))
+        mission = default_mission(mode, duration, takeoff_timeout=60.0 + 1.0 * design.n)
         msource = f"--mode {mode}" if mode else "the default mission"
     else:
         mission = load_mission(mpath)
         msource = str(mpath)
-    from swarmctl.gcs import flown_h
-
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
     check_mission(mission, book, msource)
-    n = int(design["n"])
+    check_control_period(config, mission, book)
+    n = design.n
     sc = config.vehicles.scatter
-    ref = np.asarray(design["reference"], dtype=float)
+    ref = np.asarray(design.reference, dtype=float)
     centres = config.scale * (ref - ref.mean(axis=0)) if sc.around_shape else None
     homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed, centres)
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
@@ -211,13 +222,12 @@ def agent_settings(plan: RunPlan, i: int):
     """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
     from swarmctl.agent.settings import AgentSettings, Geofence, Origin
     from swarmctl.bus.config import BusConfig
-    from swarmctl.control import AgentRow
     from swarmctl.link.config import VehicleConfig
 
     cfg, v, c = plan.config, plan.config.vehicles, plan.config.control
-    m = int(plan.design["dimension"])
-    row = AgentRow.from_dict(plan.design["agents"][i - 1], m, where=f"design agent {i}")
-    h = c.h if c.h is not None else float(plan.design["gain"]["h"])
+    m = plan.design.dimension
+    row = plan.design.agents[i - 1]
+    h = flown_h(cfg, plan.design)
     if cfg.bus.mode == "peer":
         bus = neighbour_mesh(plan, i, row.neighbours)
     else:
@@ -331,7 +341,7 @@ def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | N
     shutil.copyfile(config_path, plan.run_dir / "swarm.yaml")
     if mission_path is not None:
         shutil.copyfile(mission_path, plan.run_dir / "mission.yaml")
-    lay.design.write_text(json.dumps(plan.design, indent=1) + "\n")
+    lay.design.write_text(json.dumps(plan.design.to_json(), indent=1) + "\n")
     lay.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
     for i in range(1, plan.n + 1):
         agent_settings(plan, i).write(lay.agent_settings(i))

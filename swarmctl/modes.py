@@ -1,43 +1,41 @@
 """The ground station's mode book: names + parameters -> the field (T, t) agents fly, and the
 activation time that makes every agent switch on the same control tick. Pure: no bus, no clock.
 
-A mode is the velocity field v = T p + t in the body frame of the centred p* (docs/architecture.md).
-The GCS publishes kappa * (T, t), where kappa is the swarm's overall speed (swarm config `kappa`,
-optionally overridden per phase or by the `kappa` parameter): a common scaling keeps S invariant.
-
-Names resolve in this order: the built-in zero field `form` (pure formation control: acquire and
-keep the shape), the modes of the formation file (as designed, or re-parameterised when they are
-presets), then the formation engine's presets (consensus, escort, coverage, shear, travel, hold)
-and single named motions (t1, r, s, s1, ... at unit rate, `rate` scales them).
+A mode is the velocity field v = T p + t in the body frame of the centred p* (docs/architecture.md),
+an AffineField. The GCS publishes kappa * (T, t), where kappa is the swarm's overall speed (swarm
+config `kappa`, optionally overridden per phase or by the `kappa` parameter): a common scaling keeps
+S invariant. Names are resolved by the design document (`Design.mode_field`: the zero field
+`form`, the formation file's modes, the presets, the named motions); the book adds kappa and
+refuses what the swarm could not fly at its gain h.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from swarmctl.errors import SwarmctlError
+from swarmctl.formation.document import FORM, Design
+from swarmctl.formation.errors import FormationError
+from swarmctl.formation.motion import AffineField
+from swarmctl.formation.spec import GainSpec
 
-FORM = "form"
+if TYPE_CHECKING:
+    from swarmctl.config.swarm import SwarmConfig
+
+__all__ = ["FORM", "ModeBook", "ModeError", "activation_time", "flown_h", "parse_params"]
 
 
 class ModeError(SwarmctlError):
     """A mode request the GCS refuses (the swarm keeps its current mode)."""
 
 
-@dataclass(frozen=True)
-class Field:
-    name: str
-    T: tuple[tuple[float, ...], ...]
-    t: tuple[float, ...]
-
-    def velocity(self, p: np.ndarray) -> np.ndarray:
-        """v = T p + t for body-frame positions p (n x m)."""
-        return np.asarray(p) @ np.asarray(self.T).T + np.asarray(self.t)
+def flown_h(config: SwarmConfig, design: Design) -> float:
+    """The gain h the agents fly: the config's control.h, else the design's recommendation."""
+    return float(config.control.h if config.control.h is not None else design.h)
 
 
 def activation_time(now: float, period: float, margin: float) -> float:
@@ -54,48 +52,6 @@ def activation_time(now: float, period: float, margin: float) -> float:
     return k * period - 1e-3 * period
 
 
-def row_matrices(design: Mapping[str, Any]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """K L and the basis Lmu_c (n x n) assembled from the agents' rows (what they fly):
-    (KL)_ij = -k_i w_ij, (KL)_ii = k_i sum_j w_ij;
-    (Lmu_c)_ij = -mu^c_ij, (Lmu_c)_ii = sum_j mu^c_ij."""
-    n = int(design["n"])
-    KL = np.zeros((n, n))
-    basis: dict[str, np.ndarray] = {}
-    for row in design["agents"]:
-        i = int(row["id"]) - 1
-        for k, j in enumerate(row["neighbours"]):
-            KL[i, j - 1] -= row["k"] * row["weights"][k]
-            KL[i, i] += row["k"] * row["weights"][k]
-            for name, values in row["mu"].items():
-                M = basis.setdefault(name, np.zeros((n, n)))
-                M[i, j - 1] -= values[k]
-                M[i, i] += values[k]
-    return KL, basis
-
-
-def off_shape_abscissa(design: Mapping[str, Any], h: float, field: Field,
-                       cache: dict | None = None) -> float:
-    """max Re eig(U_perp^T (-h K L + Lmu(T, t)) U_perp): < 0 iff the shape is kept (notes §6).
-
-    U_perp spans the complement of span[p*, 1]; S is invariant, so this quotient block decides.
-    """
-    cache = {} if cache is None else cache
-    if "KL" not in cache:
-        cache["KL"], cache["basis"] = row_matrices(design)
-        ref = np.asarray(design["reference"], dtype=float)
-        pbar = np.hstack([ref, np.ones((ref.shape[0], 1))])
-        q, _ = np.linalg.qr(pbar, mode="complete")
-        cache["U"] = q[:, pbar.shape[1]:]
-    m = len(field.t)
-    A = -h * cache["KL"]
-    for a in range(m):
-        A = A + field.t[a] * cache["basis"][f"t{a + 1}"]
-        for b in range(m):
-            A = A + field.T[a][b] * cache["basis"][f"E{a + 1}{b + 1}"]
-    U = cache["U"]
-    return float(np.linalg.eigvals(U.T @ A @ U).real.max())
-
-
 class ModeBook:
     """Resolves mode names and parameters against one design document (docs/design-json.md).
 
@@ -103,111 +59,123 @@ class ModeBook:
     would not be stable at that h: such a mode would tear the formation apart.
     """
 
-    def __init__(self, design: Mapping[str, Any], kappa: float = 1.0,
-                 h: float | None = None) -> None:
+    def __init__(self, design: Design, kappa: float = 1.0, h: float | None = None) -> None:
         self.design = design
-        self.flown_h = h
-        self._cache: dict = {}
-        self.m = int(design["dimension"])
-        self.n = int(design["n"])
-        ref = np.asarray(design["reference"], dtype=float)
-        self.centred = ref - ref.mean(axis=0)
-        self.file_modes: dict[str, Mapping[str, Any]] = dict(design.get("modes", {}))
         self.kappa = float(kappa)
-        self.per_mode_gain: Mapping[str, Any] = design.get("gain", {}).get("per_mode", {})
-        self.h = float(design.get("gain", {}).get("h", 1.0))
+        self.flown_h = h
 
-    def predicted_velocities(self, field: Field, P: np.ndarray) -> np.ndarray:
-        """Lmu(T, t) P: what the field commands at positions P (n x m) once on the shape."""
-        if "KL" not in self._cache:
-            off_shape_abscissa(self.design, 1.0, field, self._cache)
-        L = sum(field.t[a] * self._cache["basis"][f"t{a + 1}"] for a in range(self.m))
-        for a in range(self.m):
-            for b in range(self.m):
-                L = L + field.T[a][b] * self._cache["basis"][f"E{a + 1}{b + 1}"]
-        return np.asarray(L) @ np.asarray(P, dtype=float)
+    @property
+    def m(self) -> int:
+        return self.design.dimension
 
     def names(self) -> list[str]:
-        from swarmctl.formation.motion import PRESETS, motion_names
+        return self.design.mode_names()
 
-        out = [FORM, *self.file_modes]
-        out += [p for p in PRESETS if p not in out]
-        out += [n for n in motion_names(self.m) if n not in out]
-        return out
+    def predicted_velocities(self, field: AffineField, P: np.ndarray) -> np.ndarray:
+        """Lmu(T, t) P: what the field commands at positions P (n x m) once on the shape."""
+        return self.design.lmu(field) @ np.asarray(P, dtype=float)
 
     def resolve(self, name: str, params: Mapping[str, float] | None = None,
-                kappa: float | None = None) -> Field:
+                kappa: float | None = None) -> AffineField:
         """The field kappa * (T, t) for `name` with `params`; ModeError if unknown or invalid."""
-        from swarmctl.formation import FormationError
-        from swarmctl.formation.motion import PRESETS, AffineField, motion, preset_field
-
         params = dict(params or {})
         scale = self.kappa if kappa is None else float(kappa)
         if "kappa" in params:
             scale = float(params.pop("kappa"))
         if not math.isfinite(scale):
             raise ModeError(f"mode {name!r}: kappa must be a finite number, got {scale!r}")
-        for key, value in params.items():
-            if not math.isfinite(float(value)):
-                raise ModeError(f"mode {name!r}: parameter {key}={value!r} is not finite")
         try:
-            if name == FORM:
-                if params:
-                    raise ModeError(f"mode 'form' takes no parameters (got {', '.join(params)})")
-                f = AffineField.zero(self.m)
-            elif name in self.file_modes and not params:
-                spec = self.file_modes[name]
-                f = AffineField(np.asarray(spec["T"], float), np.asarray(spec["t"], float))
-            elif name in self.file_modes or name in PRESETS:
-                spec = self.file_modes.get(name, {})
-                preset = spec.get("preset", name)
-                if preset not in PRESETS:
-                    raise ModeError(
-                        f"mode {name!r} of the formation file is fixed and takes no parameters "
-                        f"(got {', '.join(params)}); use kappa=... to scale it")
-                merged = {**dict(spec.get("params", {})), **params}
-                if "agent" in merged:
-                    agent = merged["agent"]
-                    if float(agent) != int(agent):
-                        raise ModeError(f"mode {name!r}: agent={agent} must be a whole agent id")
-                    merged["agent"] = int(agent)
-                f = preset_field(preset, self.centred, **merged)
-            elif name in _motion_names(self.m):
-                rate = float(params.pop("rate", 1.0))
-                if params:
-                    raise ModeError(f"motion {name!r} takes only `rate` and `kappa` "
-                                    f"(got {', '.join(params)})")
-                f = motion(name, self.m).scaled(rate)
-            else:
-                raise ModeError(
-                    f"unknown mode {name!r}; known modes: {', '.join(self.names())}")
+            f = self.design.mode_field(name, params).scaled(scale)
         except FormationError as exc:
-            raise ModeError(f"mode {name!r}: {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise ModeError(f"mode {name!r}: bad parameter: {exc}") from None
-        T = scale * np.asarray(f.T, dtype=float)
-        t = scale * np.asarray(f.t, dtype=float)
-        out = Field(name, tuple(tuple(float(v) for v in row) for row in T),
-                    tuple(float(v) for v in t))
-        if self.flown_h is not None and "agents" in self.design and name != FORM:
-            a = off_shape_abscissa(self.design, self.flown_h, out, self._cache)
+            raise ModeError(str(exc)) from None
+        if self.flown_h is not None and name != FORM:
+            a = self.design.off_shape_abscissa(f, self.flown_h)
             if a >= -1e-9:
                 raise ModeError(
                     f"mode {name!r} with {_fmt(params, scale)} is unstable at the swarm's "
                     f"h = {self.flown_h:g} (off-shape abscissa {a:+.3g} >= 0): the formation "
                     "would lose its shape; lower its rate/omega/kappa or raise control.h")
-        return out
+        return f
+
+    def period_problem(self, fields: Mapping[str, AffineField], period: float,
+                       h_setting: str = "control.h", rate_setting: str = "control.rate_hz"
+                       ) -> str | None:
+        """None if every field keeps the shape when the agents apply it every `period` seconds
+        at the flown h (zero-order hold: |1 + period lambda| < 1 off-shape), else what is wrong,
+        with the numbers, and which fixes apply. `h_setting`/`rate_setting` name the settings
+        the user can change."""
+        if self.flown_h is None or not fields:
+            return None
+        h = self.flown_h
+        limits = {name: self.design.max_period(f, h) for name, f in fields.items()}
+        worst = min(limits, key=lambda k: limits[k])
+        p = limits[worst]
+        if p >= period:
+            return None
+        what = (f"the largest stable control period is {_duration(p)} (mode {worst!r} at "
+                f"h = {h:.3g}), shorter than the control period {_duration(period)} "
+                f"({1.0 / period:g} Hz): every agent's discrete-time loop would diverge")
+        return f"{what}; {self._period_fixes(fields, period, p, h_setting, rate_setting)}"
+
+    def _period_fixes(self, fields: Mapping[str, AffineField], period: float, p: float,
+                      h_setting: str, rate_setting: str) -> str:
+        """Which of the fixes apply: a faster rate, a lower h, slower modes, a better stress."""
+        h, design = self.flown_h, self.design
+        assert h is not None
+        fixes = []
+        if p >= 1.0 / RATE_HZ_MAX:
+            fixes.append(f"raise {rate_setting} to at least {math.ceil(1.0 / p):d} Hz")
+        else:
+            fixes.append(f"a faster control rate is no fix ({_duration(p)} would need "
+                         f"{1.0 / p:.3g} Hz; {rate_setting} is at most {RATE_HZ_MAX:g})")
+        # The gain part of the off-shape eigenvalues grows with h and their period limit
+        # shrinks as 1/h. A lower h is a fix if, at the h that gives this period, every mode is
+        # still stable (with the design's margin of 2 over its critical gain) and converges at
+        # a useful rate.
+        lower = h * p / period / 1.1
+        need = max(design.h_critical(f) for f in fields.values())
+        decay = -max(design.off_shape_abscissa(f, lower) for f in fields.values())
+        if lower >= 2.0 * need and decay >= USEFUL_DECAY and all(
+                design.max_period(f, lower) >= period for f in fields.values()):
+            fixes.append(f"set {h_setting} to {lower:.3g} or less (the modes need h > "
+                         f"{need:.3g}; the shape then converges at {decay:.3g}/s)")
+            return "; ".join(fixes)
+        fixes.append(f"a lower h is no fix (at h = {lower:.3g} the shape would converge at "
+                     f"{decay:.2g}/s)" if decay < USEFUL_DECAY else
+                     f"a lower h is no fix (the modes need h > {need:.3g})")
+        # Slower modes need a lower h, down to the h at which the shape itself (the zero
+        # field) still converges at a useful rate: they are a fix if that h flies this period.
+        zero = AffineField.zero(design.dimension)
+        h_hold = design.h_for_decay(zero, USEFUL_DECAY)
+        p_hold = design.max_period(zero, h_hold)
+        if p_hold >= period:
+            fixes.append(f"slower modes (a lower kappa, rate or omega) need a lower h: down to "
+                         f"h = {h_hold:.3g}, where the period limit is {_duration(p_hold)}")
+        else:
+            fixes.append(f"slower modes are no fix (holding the shape alone needs h = "
+                         f"{h_hold:.3g} to converge at {USEFUL_DECAY:g}/s, and then the period "
+                         f"limit is {_duration(p_hold)})")
+        fixes.append(f"more edges or a better-conditioned reference shape: the stress margin is "
+                     f"{design.stress.margin:.3g}, and the h a convergence rate needs grows as "
+                     f"1/margin")
+        return "; ".join(fixes)
+
+
+RATE_HZ_MAX = 400.0  # the largest control.rate_hz a swarm config accepts (config/swarm.py)
+USEFUL_DECAY = GainSpec().min_decay  # 1/s: the slowest convergence the design step aims for
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.3g} µs"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.3g} ms"
+    return f"{seconds:.3g} s"
 
 
 def _fmt(params: Mapping[str, float], kappa: float) -> str:
     items = [f"{k}={v:g}" for k, v in params.items()] + [f"kappa={kappa:g}"]
     return ", ".join(items)
-
-
-def _motion_names(m: int) -> list[str]:
-    from swarmctl.formation.motion import motion_names
-
-    return motion_names(m)
 
 
 def parse_params(items: list[str]) -> dict[str, float]:

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from swarmctl.formation.document import Design
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -195,11 +197,11 @@ def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: fl
 
 
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
-              design: dict, bus: str = "auto", realtime: str = "auto") -> dict:
+              design: Design, bus: str = "auto", realtime: str = "auto") -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
-    h = min(float(design["gain"]["h"]), 1.5 / float(design["stress"]["lambda_max"]))
+    h = min(design.h, 1.5 / design.stress.lambda_max)
     cfg = _swarm_file(workdir, n, formation, rate, h, bus)
     run_dir = workdir / f"run{n}-{rate:g}"
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
@@ -253,7 +255,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     lat_a = np.concatenate(lat) if lat else np.array([])
     late_a = np.concatenate(late) if late else np.array([])
     achieved = ticks / n / span if span > 0 else float("nan")
-    degrees = sum(len(a["neighbours"]) for a in plan.design["agents"])
+    degrees = sum(len(a.neighbours) for a in plan.design.agents)
     agents = [k for k in sampler.cpu if k.startswith("agent-")]
     err = float("nan")
     try:
@@ -262,7 +264,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         tr = tracks_from_columns(read_csv(lay.truth), "time_unix", "sysid",
                                  ("east", "north", "up"), ("v_east", "v_north", "v_up"))
         k = min(np.searchsorted(tr.times, t_b), len(tr.times) - 1)
-        err = shape_error(np.asarray(plan.design["reference"]), tr.positions[k, :, :2])
+        err = shape_error(np.asarray(plan.design.reference), tr.positions[k, :, :2])
     except Exception:
         pass
     p50, p99 = _percentiles(lat_a * 1e3)
@@ -315,8 +317,8 @@ def run(args: argparse.Namespace) -> int:
         t = time.monotonic()
         design = compute_design(formation)
         print(f"  N={n}: {formation.name} designed in {time.monotonic() - t:.1f} s "
-              f"({design['stress']['route']} route, margin {design['stress']['margin']:.3g}, "
-              f"lambda_max {design['stress']['lambda_max']:.3g})", flush=True)
+              f"({design.stress.route} route, margin {design.stress.margin:.3g}, "
+              f"lambda_max {design.stress.lambda_max:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
         for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
             res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime)

@@ -1,16 +1,20 @@
-"""`swarmctl design CONFIG [--json] [--h H] [--route auto|psd|gain]`: design a formation.
+"""`swarmctl design CONFIG [--json] [--h H] [--route auto|psd|gain] [--rate HZ]`: design a
+formation.
 
 Prints which stress route was taken and why, the spectrum, the motion-parameter residuals and,
 per mode, the exact critical gain, Theorem 1's bound, the steady motion on S and the largest
 control period; `--json` prints the design document agents consume (docs/design-json.md).
+A design whose largest stable control period is shorter than the control period of `--rate`
+gets a warning on stderr (with the numbers and the fix): `swarmctl run` would refuse it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
+
+DEFAULT_RATE_HZ = 50.0  # the default control.rate_hz of a swarm config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +26,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="force a stress route (default: the file's `route`, else auto)")
     parser.add_argument("--output", "-o", default=None, help="write the JSON here instead of "
                         "stdout (implies --json)")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
+                        help="the control rate to check the design against (a swarm config's "
+                        f"control.rate_hz; default {DEFAULT_RATE_HZ:g})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,11 +36,18 @@ def run(args: argparse.Namespace) -> int:
     from swarmctl.formation.blas import single_threaded_blas
     from swarmctl.formation.design import design_formation
 
+    if not args.rate > 0:
+        from swarmctl.errors import SwarmctlError
+
+        raise SwarmctlError(f"--rate {args.rate:g} must be > 0 Hz (e.g. 50)")
     single_threaded_blas()
     config = load_formation(args.config)
     design = design_formation(config, h=args.h, route=args.route)
+    warning = period_warning(design, args.rate)
+    if warning:
+        print(f"swarmctl design: warning: {warning}", file=sys.stderr)
     if args.json or args.output:
-        text = json.dumps(_finite(design.to_json()), indent=1)
+        text = json.dumps(design.to_json(), indent=1)
         if args.output:
             with open(args.output, "w", encoding="utf-8") as fh:
                 fh.write(text + "\n")
@@ -45,15 +59,20 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _finite(obj):
-    """JSON has no inf/nan: write them as null."""
-    if isinstance(obj, float) and not math.isfinite(obj):
+def period_warning(design, rate_hz: float) -> str | None:
+    """What is wrong, with the numbers and the fix, when the agents could not keep the shape at
+    this control rate with the design's h (the zero field `form` and every mode of the file)."""
+    from swarmctl.formation.document import FORM
+    from swarmctl.modes import ModeBook
+
+    doc = design.document
+    fields = {FORM: doc.mode_field(FORM), **{name: m.field for name, m in doc.modes.items()}}
+    problem = ModeBook(doc, h=design.h).period_problem(
+        fields, 1.0 / rate_hz, h_setting="the formation's gain.h (or --h)",
+        rate_setting="control.rate_hz")
+    if problem is None:
         return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj
+    return f"{design.config.source}: at a control rate of {rate_hz:g} Hz, {problem}"
 
 
 def _c(z: complex) -> str:

@@ -23,6 +23,7 @@ from swarmctl.commands.simulate import (
     summarize,
 )
 from swarmctl.errors import SwarmctlError
+from swarmctl.formation.shape import formation_size
 from swarmctl.formation.simulate import sample_times, simulate_exact
 from swarmctl.plotting import plot_trajectories
 
@@ -175,9 +176,8 @@ def _one_turn(spec: FigureSpec) -> float:
     """kappa scale that runs the mode for ~one turn over the figure: TURN / (duration x rate),
     rate = max(|eig T|, |t| / size of p*)."""
     cfg, design = design_of(CONFIGS / spec.config)
-    f = design.mode_field(spec.mode)
-    ref = np.asarray(cfg.reference, dtype=float)
-    size = float(np.sqrt(((ref - ref.mean(axis=0)) ** 2).sum(axis=1).mean())) or 1.0
+    f = design.document.mode_field(spec.mode)
+    size = float(formation_size(cfg.reference)) or 1.0
     rate = max(float(np.abs(np.linalg.eigvals(f.T)).max()), float(np.linalg.norm(f.t)) / size)
     if rate <= 0:
         return 1.0  # hold: nothing moves at any scale

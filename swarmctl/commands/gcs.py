@@ -27,31 +27,43 @@ def run(args: argparse.Namespace) -> int:
     from swarmctl.config.swarm import default_mission, load_mission, load_swarm
     from swarmctl.gcs import GcsOptions, GroundStation
     from swarmctl.launch import check_mission, compute_design
-    from swarmctl.modes import ModeBook
+    from swarmctl.modes import ModeBook, flown_h
     from swarmctl.runrecord import RunLayout
 
     config = load_swarm(args.config)
-    design = (json.loads(Path(args.design).read_text()) if args.design
-              else compute_design(config.formation))
+    design = read_design(Path(args.design)) if args.design else compute_design(config.formation)
     if args.mode or not (args.mission or config.mission):
         mission = default_mission(args.mode, args.duration,
-                                  takeoff_timeout=60.0 + 1.0 * int(design["n"]))
+                                  takeoff_timeout=60.0 + 1.0 * design.n)
         source = f"--mode {args.mode}"
     else:
         path = Path(args.mission) if args.mission else config.mission
         mission, source = load_mission(path), str(path)
-    from swarmctl.gcs import flown_h
-
     check_mission(mission, ModeBook(design, config.kappa, h=flown_h(config, design)), source)
     listen = tuple(args.listen) or ((config.bus.hub,) if config.bus.hub else ())
     connect = tuple(args.connect) or config.bus.connect
     mode = args.bus_mode or ("client" if config.bus.mode == "client" and connect else "peer")
     if mode == "client":
         listen = ()  # a client cannot listen; it reaches everyone through its router
-    n = int(design["n"])
+    n = design.n
     # Silence before an airborne agent counts as lost: 3 s, longer for big swarms on one host.
     lost_after = max(3.0, 6.0 / config.control.status_hz, 0.1 * n)
     options = GcsOptions(run_dir=Path(args.run_dir), listen=listen, connect=connect,
                          bus_mode=mode, lost_after=lost_after)
     gcs = GroundStation(config, design, mission, options)
     return gcs.run(ready_file=RunLayout(Path(args.run_dir)).gcs_ready)
+
+
+def read_design(path: Path):
+    """The design document in `path` (a run's design.json, or `swarmctl design --json`)."""
+    from swarmctl.formation.document import Design
+    from swarmctl.gcs import GcsError
+
+    fix = "give the design.json of a run, or write one with `swarmctl design FORMATION -o FILE`"
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise GcsError(f"{path}: cannot read the design ({exc.strerror or exc}); {fix}") from None
+    except ValueError as exc:
+        raise GcsError(f"{path}: not a JSON design document ({exc}); {fix}") from None
+    return Design.from_json(raw, where=str(path))

@@ -19,13 +19,8 @@ import numpy as np
 import scipy.linalg
 
 from swarmctl.errors import SwarmctlError
-from swarmctl.formation.simulate import (
-    Trajectory,
-    Variant,
-    formation_size,
-    sample_times,
-    simulate,
-)
+from swarmctl.formation.shape import formation_size
+from swarmctl.formation.simulate import Trajectory, Variant, sample_times, simulate
 
 
 class SimulateError(SwarmctlError):
@@ -101,7 +96,7 @@ def _check_request(cfg, where: str, mode: str, h: float | None, scale: float) ->
 def scenario(cfg, design, mode: str, h: float | None = None, scale: float = 1.0) -> Scenario:
     """The closed loop A = -h K L + kappa Lmu(field of `mode`) of a designed formation."""
     _check_request(cfg, cfg.source, mode, h, scale)
-    field = design.mode_field(mode).scaled(scale)  # Lmu is linear in the field
+    field = design.document.mode_field(mode).scaled(scale)  # Lmu is linear in the field
     gain = float(design.h if h is None else h)
     try:
         h_crit = float(design.stability(field).h_critical)

@@ -17,9 +17,8 @@ Schema (docs/formation.md has the full description and an example):
 
 from __future__ import annotations
 
+import difflib
 import re
-from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -40,52 +39,12 @@ from swarmctl.config import (
     require,
 )
 from swarmctl.formation.motion import PRESETS as PRESET_PARAMS
+from swarmctl.formation.motion import motion_names
+from swarmctl.formation.spec import MODE_KINDS, ROUTES, FormationConfig, GainSpec, ModeSpec
 
-MODE_KINDS = ("kappa", "field", "preset")
-ROUTES = ("auto", "psd", "gain")
+__all__ = ["FormationConfig", "GainSpec", "ModeSpec", "load_formation", "parse_formation"]
+
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
-
-
-@dataclass(frozen=True)
-class ModeSpec:
-    """One mode of a formation file.
-
-    kind 'kappa': params maps motion names to coordinates kappa_c;
-    kind 'field': params = {'T': m x m nested tuple, 't': m tuple};
-    kind 'preset': params = {'preset': name, **that preset's parameters}.
-    The field is multiplied by `scale`.
-    """
-
-    name: str
-    kind: str
-    params: Mapping[str, Any]
-    description: str = ""
-    scale: float = 1.0
-
-
-@dataclass(frozen=True)
-class GainSpec:
-    h: float | None = None  # fixed h instead of the recommended one
-    margin: float = 2.0  # recommended h >= margin * max_mode h_critical
-    decay: float = 2.0  # off-shape decay >= decay * the fastest on-shape motion rate
-    min_decay: float = 0.1  # ... and >= this rate [1/s]
-
-
-@dataclass(frozen=True, eq=False)
-class FormationConfig:
-    name: str
-    source: str
-    dimension: int
-    reference: np.ndarray  # (n, m) as written
-    edges: tuple[tuple[int, int], ...]  # 0-based, file order
-    modes: Mapping[str, ModeSpec]
-    description: str = ""
-    route: str = "auto"
-    gain: GainSpec = field(default_factory=GainSpec)
-
-    @property
-    def n(self) -> int:
-        return int(self.reference.shape[0])
 
 
 def load_formation(path: str | Path) -> FormationConfig:
@@ -225,8 +184,6 @@ def _gain(raw: Any, source: str) -> GainSpec:
 
 
 def _mode(name: str, raw: Any, m: int, n: int, source: str) -> ModeSpec:
-    from swarmctl.formation.motion import motion_names
-
     fld = f"modes.{name}"
     spec = as_mapping(raw, source, fld)
     kinds = [k for k in MODE_KINDS if k in spec]
@@ -248,8 +205,6 @@ def _mode(name: str, raw: Any, m: int, n: int, source: str) -> ModeSpec:
         params = {}
         for key, val in kap.items():
             if key not in names:
-                import difflib
-
                 close = difflib.get_close_matches(str(key), names, n=1)
                 hint = f"did you mean `{close[0]}`? " if close else ""
                 raise ConfigError(source, f"{fld}.kappa.{key}", f"unknown motion in {m}D",

@@ -21,7 +21,7 @@ def single_threaded_blas() -> int:
     """Set 1 BLAS thread where possible; returns how many libraries were set."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     done = 0
-    try:
+    try:  # imported here, after the variable is set: it takes effect only before numpy loads
         import numpy
         import scipy
     except ImportError:

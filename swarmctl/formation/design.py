@@ -5,32 +5,31 @@ Closed loop of agent i (paper-notes §1, with the printed -kappa sign corrected 
     u_i = -h k_i sum_j w_ij (p_i - p_j) + sum_j mu_ij(T, t) (p_i - p_j),
     i.e. dP/dt = (-h K L + Lmu) P,   Lmu linear in the mode's field (T, t).
 
-to_json() is the document agents consume (docs/design-json.md).
+`document` is the Design it produces (swarmctl/formation/document.py, docs/design-json.md): what
+the launcher, the ground station and the agents use.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from types import MappingProxyType
 
 import numpy as np
 
-from swarmctl.config.formation import FormationConfig, ModeSpec
-from swarmctl.formation import FormationError
+from swarmctl.formation.document import Design, DesignMode, ModeGain, StressRecord
+from swarmctl.formation.errors import FormationError
 from swarmctl.formation.framework import Framework
 from swarmctl.formation.motion import (
-    PRESETS,
     AffineField,
     MuDesign,
-    basis_names,
     design_basis_mu,
     field_from_kappa,
-    motion,
-    motion_names,
-    named_motions,
     preset_field,
 )
+from swarmctl.formation.row import AgentRow
+from swarmctl.formation.spec import FormationConfig, ModeSpec
 from swarmctl.formation.stability import (
     ModeStability,
     abscissa,
@@ -43,7 +42,6 @@ from swarmctl.formation.stability import (
 )
 from swarmctl.formation.stress import StressDesign, design_stress
 
-SCHEMA = "swarmctl.design/1"
 MU_TOL = 1e-8
 
 
@@ -90,22 +88,6 @@ class FormationDesign:
     def control_period_max(self) -> float:
         return min((s.max_period for s in self.per_mode.values()), default=float("inf"))
 
-    def mode_field(self, mode: str, **params) -> AffineField:
-        """A config mode by name, else a preset (with params), else a named/basis motion."""
-        if mode in self.fields:
-            if params:
-                raise FormationError(f"mode {mode!r} is defined in {self.config.source}; its "
-                                     f"parameters are set there, not {sorted(params)}")
-            return self.fields[mode]
-        if mode in PRESETS:
-            return preset_field(mode, self.reference, **params)
-        if mode in motion_names(self.m):
-            return motion(mode, self.m).scaled(float(params.get("scale", 1.0)))
-        raise FormationError(
-            f"unknown mode {mode!r}: {self.config.source} defines "
-            f"{', '.join(self.fields) or 'no modes'}; presets: {', '.join(PRESETS)}; motions: "
-            f"{', '.join(motion_names(self.m))}")
-
     def lmu(self, field: AffineField) -> np.ndarray:
         """Lmu (n x n) of a field: (Lmu)_ii = sum_j mu_ij, (Lmu)_ij = -mu_ij (linear in field)."""
         return self.mu.lmu(field)
@@ -119,62 +101,43 @@ class FormationDesign:
         return _mode_stability(self.framework, self.KL, self.lmu(field), field,
                                self.h if h is None else float(h), self.config)
 
-    def agent_row(self, agent_id: int) -> dict:
-        """The JSON row of one agent (1-based id): its gain, neighbours, weights and mu."""
+    def agent_row(self, agent_id: int) -> AgentRow:
+        """The row of one agent (1-based id): its gain, neighbours, weights and mu."""
         i = int(agent_id) - 1
         if not 0 <= i < self.n:
             raise FormationError(f"agent {agent_id} is not an agent 1..{self.n}")
         fw = self.framework
         nb = fw.neighbours[i]
         start = sum(len(fw.neighbours[a]) for a in range(i))
-        names = basis_names(self.m)
-        return {
-            "id": i + 1,
-            "k": float(self.gains[i]),
-            "neighbours": [j + 1 for j in nb],
-            "weights": [float(self.weights[fw.edge_index[(i, j)]]) for j in nb],
-            "mu": {b: self.mu.values[q, start : start + len(nb)].tolist()
-                   for q, b in enumerate(names)},
-            "mu_residual": float(self.mu.residual[i]),
-        }
+        return AgentRow(
+            id=i + 1, k=float(self.gains[i]), neighbours=tuple(j + 1 for j in nb),
+            weights=tuple(float(self.weights[fw.edge_index[(i, j)]]) for j in nb),
+            mu=tuple(tuple(self.mu.values[q, start : start + len(nb)].tolist())
+                     for q in range(self.mu.values.shape[0])))
 
-    def to_json(self) -> dict:
-        """The design document of docs/design-json.md."""
+    @cached_property
+    def document(self) -> Design:
+        """The design document (docs/design-json.md) of this design."""
         s = self.stress
         fw = self.framework
-        return {
-            "schema": SCHEMA,
-            "formation": self.config.name,
-            "source": self.config.source,
-            "dimension": self.m,
-            "n": self.n,
-            "reference": np.asarray(self.config.reference).tolist(),
-            "centroid": fw.centroid.tolist(),
-            "edges": [[i + 1, j + 1] for i, j in fw.edges],
-            "stress": {
-                "route": self.route,
-                "reason": self.reason,
-                "weights": self.weights.tolist(),
-                "gains": self.gains.tolist(),
-                "margin": s.margin,
-                "lambda_max": s.lambda_max,
-                "ratio": s.ratio,
-                "sdp_lambda_min": s.sdp_lambda_min,
-            },
-            "basis": basis_names(self.m),
-            "motions": {k: f.to_json() for k, f in named_motions(self.m).items()},
-            "modes": {
-                name: {**self.fields[name].to_json(), "kind": spec.kind,
-                       "description": spec.description}
-                for name, spec in self.config.modes.items()
-            },
-            "gain": {
-                "h": self.h,
-                "per_mode": {k: v.to_json() for k, v in self.per_mode.items()},
-            },
-            "control_period_max": self.control_period_max,
-            "agents": [self.agent_row(i + 1) for i in range(self.n)],
-        }
+        return Design(
+            formation=self.config.name, source=self.config.source, dimension=self.m,
+            reference=tuple(tuple(r) for r in np.asarray(self.config.reference, float).tolist()),
+            edges=tuple((i + 1, j + 1) for i, j in fw.edges),
+            stress=StressRecord(
+                route=self.route, reason=self.reason, weights=tuple(self.weights.tolist()),
+                gains=tuple(self.gains.tolist()), margin=float(s.margin),
+                lambda_max=float(s.lambda_max),
+                sdp_lambda_min=None if s.sdp_lambda_min is None else float(s.sdp_lambda_min)),
+            modes={name: DesignMode(self.fields[name], spec.kind, spec.description)
+                   for name, spec in self.config.modes.items()},
+            h=self.h,
+            per_mode={name: ModeGain.of(st) for name, st in self.per_mode.items()},
+            agents=tuple(self.agent_row(i + 1) for i in range(self.n)))
+
+    def to_json(self) -> dict:
+        """The design document as JSON (docs/design-json.md)."""
+        return self.document.to_json()
 
 
 def _mode_stability(fw: Framework, KL: np.ndarray, Lmu: np.ndarray, field: AffineField,

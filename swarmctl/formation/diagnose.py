@@ -6,15 +6,17 @@ has a positive definite reduced stress (the PSD route's SDP: universally rigid).
 
 from __future__ import annotations
 
-import numpy as np
+from itertools import combinations
 
-from swarmctl.formation import FormationError
+import numpy as np
+import scipy.spatial
+
+from swarmctl.formation.errors import FormationError
 from swarmctl.formation.framework import Framework
+from swarmctl.formation.lmi import conditioning_sdp
 
 
 def _universally_rigid(fw: Framework) -> bool:
-    from swarmctl.formation.stress import conditioning_sdp
-
     fw.check_structure()
     return conditioning_sdp(fw).status == "optimal"  # s* > 0 implies full stress rank
 
@@ -29,8 +31,6 @@ def missing_edges_by_length(fw: Framework) -> list[tuple[int, int]]:
 
 def _delaunay_knn(fw: Framework, k: int) -> list[tuple[int, int]]:
     """Missing edges of the Delaunay triangulation of p* plus its k nearest neighbours."""
-    import scipy.spatial
-
     p = fw.centred
     out: set[tuple[int, int]] = set()
     try:
@@ -69,8 +69,6 @@ def suggest_edges(fw: Framework, max_single: int = 40) -> list[list[tuple[int, i
         if singles:
             return singles
     if fw.n <= 16:  # small frameworks: the first working pair among the shortest candidates
-        from itertools import combinations
-
         for pair in combinations(cand[:12], 2):
             try:
                 if _universally_rigid(Framework(fw.reference, fw.edges + pair)):

@@ -15,7 +15,8 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg
 
-from swarmctl.formation import FormationError
+from swarmctl.formation.errors import FormationError
+from swarmctl.formation.shape import formation_size
 
 TOL = 1e-9
 
@@ -114,7 +115,7 @@ class Framework:
     @cached_property
     def size(self) -> float:
         """RMS distance of the agents to the centroid (the formation's length scale)."""
-        return float(np.sqrt((self.centred**2).sum(axis=1).mean()))
+        return float(formation_size(self.reference))
 
     @cached_property
     def u_perp(self) -> np.ndarray:

@@ -250,3 +250,34 @@ def solve_conditioning(fw: Framework, *, rel_tol: float = 1e-3, psd_tol: float =
     if best is not None:
         return best
     raise FloatingPointError(f"interior-point method did not converge in {max_iter} iterations")
+
+
+# A stress whose lambda_min(A) is below this (relative to lambda_max) is not "strictly" PSD.
+PSD_TOL = 1e-7
+
+
+def conditioning_sdp(fw: Framework) -> SDPResult:
+    """s* = max lambda_min / lambda_max over stresses (PSD route): solve_conditioning, or the same
+    SDP in cvxpy + Clarabel if our method runs into numerical trouble."""
+    try:
+        return solve_conditioning(fw, psd_tol=PSD_TOL)
+    except FloatingPointError:
+        return _conditioning_cvxpy(fw)
+
+
+def _conditioning_cvxpy(fw: Framework) -> SDPResult:
+    """Fallback for numerical trouble in our solver: the same reduced SDP in cvxpy + Clarabel."""
+    import cvxpy as cp  # heavy (about a second to import) and needed only when ours gives up
+
+    A = fw.reduced_basis
+    d, r = A.shape[0], A.shape[1]
+    c, s = cp.Variable(d), cp.Variable()
+    M = cp.reshape(A.reshape(d, r * r).T @ c, (r, r), order="C")
+    M = (M + M.T) / 2
+    prob = cp.Problem(cp.Maximize(s), [M - s * np.eye(r) >> 0, np.eye(r) - M >> 0])
+    prob.solve(solver=cp.CLARABEL)
+    w = fw.stress_basis @ np.asarray(c.value)
+    ev = np.linalg.eigvalsh(fw.reduced(w))
+    lower = float(ev[0] / ev[-1]) if ev[-1] > 0 else 0.0
+    status = "optimal" if lower > PSD_TOL else "no_psd"
+    return SDPResult(w, lower, float(prob.value), -1, status)

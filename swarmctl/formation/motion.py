@@ -19,13 +19,16 @@ from functools import cache
 
 import numpy as np
 
-from swarmctl.formation import FormationError
+from swarmctl.formation.errors import FormationError
 from swarmctl.formation.framework import TOL, Framework
+from swarmctl.formation.row import basis_names
 
 
 @dataclass(frozen=True, eq=False)
 class AffineField:
-    """v = T p + t in the body frame of the centred reference shape."""
+    """v = T p + t in the body frame of the centred reference shape: the one type of a mode's
+    field everywhere (formation files, the design document, the ground station). Immutable (its
+    arrays are read-only copies) and compared by value."""
 
     T: np.ndarray
     t: np.ndarray
@@ -36,8 +39,18 @@ class AffineField:
         if T.shape != (t.size, t.size):
             raise FormationError(f"a velocity field needs T (m x m) and t (m), got {T.shape}, "
                                  f"{t.shape}")
+        T.setflags(write=False)
+        t.setflags(write=False)
         object.__setattr__(self, "T", T)
         object.__setattr__(self, "t", t)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, AffineField):
+            return NotImplemented
+        return bool(np.array_equal(self.T, other.T) and np.array_equal(self.t, other.t))
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.T.ravel().tolist()), tuple(self.t.tolist())))
 
     @property
     def m(self) -> int:
@@ -64,12 +77,6 @@ class AffineField:
 
     def to_json(self) -> dict:
         return {"T": self.T.tolist(), "t": self.t.tolist()}
-
-
-def basis_names(m: int) -> list[str]:
-    """['t1', 't2', 'E11', 'E12', 'E21', 'E22'] for m = 2 (translations, then T row-major)."""
-    return [f"t{a + 1}" for a in range(m)] + [
-        f"E{a + 1}{b + 1}" for a in range(m) for b in range(m)]
 
 
 def basis_field(name: str, m: int) -> AffineField:

@@ -1,4 +1,4 @@
-"""Distance of a configuration to the shape set S = {(I ⊗ A) p* + 1 ⊗ b}.
+"""Distance of a configuration to the shape set S = {(I ⊗ A) p* + 1 ⊗ b}, and its size.
 
 p_i ≈ A p_i* + b is a linear least-squares fit in (A, b); the residual is exactly the component of
 p orthogonal to S, so `shape_error` is zero on S and scale-free (divided by the fitted size).
@@ -7,6 +7,14 @@ p orthogonal to S, so `shape_error` is zero on S and scale-free (divided by the 
 from __future__ import annotations
 
 import numpy as np
+
+
+def formation_size(P: np.ndarray) -> np.ndarray:
+    """RMS distance of the agents from their centroid, sqrt(1/n sum_i |p_i - p_bar|^2) [m];
+    P is (n, m), or (T, n, m) for one size per sample."""
+    P = np.asarray(P, dtype=float)
+    centred = P - P.mean(axis=-2, keepdims=True)
+    return np.sqrt((centred**2).sum(axis=-1).mean(axis=-1))
 
 
 def affine_fit(reference: np.ndarray, positions: np.ndarray

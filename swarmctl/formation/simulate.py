@@ -32,10 +32,10 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from swarmctl.errors import SwarmctlError
+from swarmctl.formation.errors import FormationError
 
 
-class SimulationError(SwarmctlError):
+class SimulationError(FormationError):
     """Bad simulation input (times, initial condition, variant parameters)."""
 
 
@@ -123,12 +123,6 @@ def sample_times(
 def euler_growth_factor(omega: float, dt: float) -> float:
     """|1 + i omega dt| = sqrt(1 + (omega dt)^2): Euler's size gain per step on a rotation."""
     return math.hypot(1.0, omega * dt)
-
-
-def formation_size(P: np.ndarray) -> np.ndarray:
-    """RMS distance of the agents from their centroid; P is (n, m) or (T, n, m)."""
-    centred = P - P.mean(axis=-2, keepdims=True)
-    return np.sqrt((centred**2).sum(axis=-1).mean(axis=-1))
 
 
 def spectral_bound(A: Matrix) -> float:

@@ -32,17 +32,6 @@ class ModeStability:
     max_period: float  # largest stable ZOH control period at h (inf if no constraint)
     h_decay: float  # smallest h giving the target off-shape decay rate
 
-    def to_json(self) -> dict:
-        return {
-            "h_critical": self.h_critical,
-            "theorem_bound": self.theorem_bound,
-            "off_shape_abscissa": self.off_shape_abscissa,
-            "on_shape_eigenvalues": [[float(z.real), float(z.imag)]
-                                     for z in self.on_shape_eigenvalues],
-            "fixed_point": None if self.fixed_point is None else self.fixed_point.tolist(),
-            "max_period": self.max_period,
-        }
-
 
 def off_shape_blocks(u_perp: np.ndarray, KL: np.ndarray, Lmu: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray]:

@@ -25,11 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 
+from swarmctl.formation.diagnose import describe_fix, no_stress_error, suggest_edges
 from swarmctl.formation.framework import Framework
-from swarmctl.formation.lmi import SDPResult, solve_conditioning
-
-# A stress whose lambda_min(A) is below this (relative to lambda_max) is not "strictly" PSD.
-PSD_TOL = 1e-7
+from swarmctl.formation.lmi import conditioning_sdp
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,39 +53,13 @@ def nonzero_spectrum(fw: Framework, weights: np.ndarray, gains: np.ndarray) -> n
     return np.linalg.eigvals(A @ (U.T @ (gains[:, None] * U)))
 
 
-def conditioning_sdp(fw: Framework) -> SDPResult:
-    """s* = max lambda_min / lambda_max over stresses (PSD route, lmi.py); cvxpy if it fails."""
-    try:
-        return solve_conditioning(fw, psd_tol=PSD_TOL)
-    except FloatingPointError:
-        return _conditioning_cvxpy(fw)
-
-
-def _conditioning_cvxpy(fw: Framework) -> SDPResult:
-    """Fallback for numerical trouble in our solver: the same reduced SDP in cvxpy + Clarabel."""
-    import cvxpy as cp
-
-    A = fw.reduced_basis
-    d, r = A.shape[0], A.shape[1]
-    c, s = cp.Variable(d), cp.Variable()
-    M = cp.reshape(A.reshape(d, r * r).T @ c, (r, r), order="C")
-    M = (M + M.T) / 2
-    prob = cp.Problem(cp.Maximize(s), [M - s * np.eye(r) >> 0, np.eye(r) - M >> 0])
-    prob.solve(solver=cp.CLARABEL)
-    w = fw.stress_basis @ np.asarray(c.value)
-    ev = np.linalg.eigvalsh(fw.reduced(w))
-    lower = float(ev[0] / ev[-1]) if ev[-1] > 0 else 0.0
-    status = "optimal" if lower > PSD_TOL else "no_psd"
-    return SDPResult(w, lower, float(prob.value), -1, status)
-
-
 def sdp_lambda_min(fw: Framework) -> tuple[float, np.ndarray]:
     """The plain SDP of the literature, for comparison: t* = max lambda_min(U2^T L(N c) U2)
     over |c| <= 1 (cvxpy + Clarabel on the reduced problem), and its c.
 
     t* >= 0 always (c = 0); t* > 0 iff a PSD stress of full rank exists.
     """
-    import cvxpy as cp
+    import cvxpy as cp  # heavy (about a second to import) and only needed for this comparison
 
     A = fw.reduced_basis
     d, r = A.shape[0], A.shape[1]
@@ -226,8 +198,6 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
 
     route: "auto" (PSD when the framework is universally rigid, else gain), "psd" or "gain".
     """
-    from swarmctl.formation.diagnose import no_stress_error
-
     fw.check_structure()
     r = fw.n - fw.m - 1
     # s* > 0 certifies full stress rank, so the rank check (an SVD) is needed only without it
@@ -255,8 +225,6 @@ def design_stress(fw: Framework, route: str = "auto", seed: int = 0) -> StressDe
            f"full rank {r} exists (globally rigid): diagonal gains K make every non-zero "
            f"eigenvalue of K L positive" if not psd else "gain route requested")
     if not psd and fw.n <= 16:
-        from swarmctl.formation.diagnose import describe_fix, suggest_edges
-
         why += f"; {describe_fix(suggest_edges(fw))} for the PSD route (K = I)"
     return StressDesign(w, k, "gain", why, float(ev.real.min()), float(np.abs(ev).max()), best,
                         sdp.iterations)

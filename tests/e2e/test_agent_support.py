@@ -17,7 +17,8 @@ import numpy as np
 from swarmctl.agent.settings import AgentSettings, Geofence
 from swarmctl.bus.config import BusConfig
 from swarmctl.bus.session import connect
-from swarmctl.control import AgentRow, basis_names
+from swarmctl.control import AgentRow
+from swarmctl.formation.row import basis_names
 from swarmctl.link.config import VehicleConfig
 from tests.helpers import ProcessGroup, free_tcp_port, free_udp_port
 

@@ -13,13 +13,13 @@ from swarmctl.control import (
     AgentRow,
     Limits,
     ModeSchedule,
-    basis_names,
     coefficients,
     command,
     formation_velocity,
     stale_neighbours,
     tick_index,
 )
+from swarmctl.formation.row import basis_names
 from tests.e2e.test_agent_support import (
     SQUARE,
     SQUARE_EDGES,

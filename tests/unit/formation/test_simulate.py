@@ -15,12 +15,12 @@ import scipy.linalg
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from swarmctl.formation.shape import formation_size
 from swarmctl.formation.simulate import (
     SimulationError,
     Variant,
     closed_loop_matrix,
     euler_growth_factor,
-    formation_size,
     sample_times,
     simulate,
     simulate_exact,
@@ -286,7 +286,7 @@ def test_paper8_zoh_diverges_beyond_the_designs_max_period():
     from swarmctl.formation.shape import shape_error as distance_to_s
 
     cfg, d = _paper8()
-    field = d.mode_field("consensus")
+    field = d.document.mode_field("consensus")
     A = d.closed_loop(field)
     dt_max = d.stability(field).max_period
     assert 0 < dt_max < 10

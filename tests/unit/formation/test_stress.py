@@ -118,16 +118,16 @@ def test_gain_route_spectrum_is_positive_off_the_kernel() -> None:
 def test_numerical_trouble_falls_back_to_cvxpy_with_the_same_answer(monkeypatch) -> None:
     """If our interior-point method gives up, the same SDP goes to cvxpy + Clarabel: same route,
     same optimum, weights still a certificate."""
-    import swarmctl.formation.stress as stress
+    import swarmctl.formation.lmi as lmi
 
     fw = random_framework(7, 9, 2)
-    ours = stress.conditioning_sdp(fw)
+    ours = lmi.conditioning_sdp(fw)
 
     def trouble(*_a, **_k):
         raise FloatingPointError("forced")
 
-    monkeypatch.setattr(stress, "solve_conditioning", trouble)
-    fallback = stress.conditioning_sdp(fw)
+    monkeypatch.setattr(lmi, "solve_conditioning", trouble)
+    fallback = lmi.conditioning_sdp(fw)
     assert fallback.status == ours.status == "optimal"
     assert fallback.lower == pytest.approx(ours.lower, rel=2e-3)
     ev = np.linalg.eigvalsh(fw.reduced(fallback.weights))
