@@ -28,7 +28,6 @@ import psutil
 import pytest
 
 from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
-from tests.e2e._swarm_design import PAPER8, e1_available, stand_in_design
 from tests.helpers import ProcessGroup
 
 pytestmark = pytest.mark.e2e
@@ -47,34 +46,24 @@ phases:
 """
 
 
-def _write_inputs(d: Path) -> tuple[Path, dict | None]:
-    design = None
-    h = ""
-    if e1_available():
-        formation = PAPER8
-        h = "h: 1.5, "  # as configs/demo8.yaml (no saturation wind-up on the K route)
-    else:
-        formation = d / "standin8.yaml"
-        formation.write_text("name: standin8\n")
-        design = stand_in_design()
+PAPER8 = Path(__file__).resolve().parents[2] / "configs" / "paper8.yaml"
+
+
+def _write_inputs(d: Path) -> Path:
+    """The swarm config (paper8, as configs/demo8.yaml flies it) and the mission, in d."""
     (d / "mission.yaml").write_text(MISSION)
     cfg = d / "swarm.yaml"
     cfg.write_text(
-        f"name: e2e8\nformation: {formation}\nmission: mission.yaml\nscale: 4.0\n"
+        f"name: e2e8\nformation: {PAPER8}\nmission: mission.yaml\nscale: 4.0\n"
         "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 3, min_separation: 3, "
-        "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n")
-    return cfg, design
+        "seed: 8}}\n"
+        # h as configs/demo8.yaml (no saturation wind-up on the K route)
+        "control: {h: 1.5, rate_hz: 50, stale_after: 0.5}\n")
+    return cfg
 
 
-def launch_args(d: Path, cfg: Path, design: dict | None, run_dir: Path) -> list[str]:
-    if design is None:
-        return [PY, "-m", "swarmctl", "run", str(cfg), "--run-dir", str(run_dir), "--no-plots"]
-    (d / "design.json").write_text(json.dumps(design))
-    driver = (
-        "import json,sys\nfrom swarmctl.launch import prepare, Launch\n"
-        f"plan = prepare({str(cfg)!r}, design=json.load(open({str(d / 'design.json')!r})), "
-        f"run_dir={str(run_dir)!r})\nsys.exit(Launch(plan).run())\n")
-    return [PY, "-c", driver]
+def launch_args(cfg: Path, run_dir: Path) -> list[str]:
+    return [PY, "-m", "swarmctl", "run", str(cfg), "--run-dir", str(run_dir), "--no-plots"]
 
 
 def wait_phase(run_dir: Path, phase: str, timeout: float) -> dict:
@@ -121,11 +110,11 @@ def bad_inputs(run_dir: Path) -> dict:
 def launched_swarm(d: Path):
     """`swarmctl run` of the 8-agent test swarm in d, once it flies consensus; stopped on exit."""
     run_dir = d / "run"
-    cfg, design = _write_inputs(d)
+    cfg = _write_inputs(d)
     group = ProcessGroup()
     log = open(d / "launcher.log", "w")
     try:
-        proc = group.start(launch_args(d, cfg, design, run_dir), stdout=log,
+        proc = group.start(launch_args(cfg, run_dir), stdout=log,
                            stderr=subprocess.STDOUT)
         wait_phase(run_dir, "consensus", 150)
         yield proc, run_dir

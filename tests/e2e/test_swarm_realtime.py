@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
@@ -23,15 +22,10 @@ def test_realtime_on_flies_under_round_robin_and_records_it(tmp_path):
     refusal = realtime_refusal()
     if refusal is not None:
         pytest.skip(f"this host refuses real-time scheduling ({refusal})")
-    cfg, design = _write_inputs(tmp_path)
+    cfg = _write_inputs(tmp_path)
     cfg.write_text(cfg.read_text().replace("mission: mission.yaml\n", ""))
     run_dir = tmp_path / "run"
-    args = launch_args(tmp_path, cfg, design, run_dir)
-    if design is None:
-        args += ["--mode", "form", "--duration", "4", "--realtime", "on"]
-    else:  # stand-in design: the driver script has no options
-        args = [sys.executable, "-c", args[2].replace(
-            "design=json.load", "mode='form', duration=4.0, realtime='on', design=json.load")]
+    args = launch_args(cfg, run_dir) + ["--mode", "form", "--duration", "4", "--realtime", "on"]
     r = subprocess.run(args, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     lay = RunLayout(run_dir)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import psutil
 import pytest
@@ -18,16 +17,11 @@ pytestmark = pytest.mark.e2e
 
 
 def test_router_topology_flies_and_lands(tmp_path):
-    cfg, design = _write_inputs(tmp_path)
+    cfg = _write_inputs(tmp_path)
     cfg.write_text(cfg.read_text().replace("mission: mission.yaml\n", "")
                    + "bus: {mode: client}\n")
     run_dir = tmp_path / "run"
-    args = launch_args(tmp_path, cfg, design, run_dir)
-    if design is None:
-        args += ["--mode", "form", "--duration", "6"]
-    else:  # stand-in design: the driver script has no options; fly the default mission
-        args = [sys.executable, "-c", args[2].replace(
-            "design=json.load", "mode='form', duration=6.0, design=json.load")]
+    args = launch_args(cfg, run_dir) + ["--mode", "form", "--duration", "6"]
     r = subprocess.run(args, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     info = json.loads(RunLayout(run_dir).run_json.read_text())

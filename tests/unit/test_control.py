@@ -28,6 +28,7 @@ from tests.e2e.test_agent_support import (
     design_rows,
     matrices,
 )
+from tests.unit.formation import gen
 
 
 def _random_design(seed: int, n: int, m: int):
@@ -47,21 +48,9 @@ def _random_design(seed: int, n: int, m: int):
 
 
 def _real_design_rows(name: str):
-    """E1's design of configs/<name>.yaml, when the formation engine and the file are there."""
-    try:
-        from swarmctl.config.formation import load_formation
-        from swarmctl.formation.design import design_formation
-    except ImportError:
-        return None
-    import json
-    import pathlib
-
-    path = pathlib.Path(__file__).parents[2] / "configs" / f"{name}.yaml"
-    if not path.exists():
-        return None
-    doc = design_formation(load_formation(path)).to_json()  # the docs/design-json.md document
-    doc = json.loads(doc) if isinstance(doc, str) else doc
-    return doc["agents"], float(doc["gain"]["h"]), doc["reference"]
+    """The design of configs/<name>.yaml: its rows (the docs/design-json.md form), h, p*."""
+    doc = getattr(gen, name)().document
+    return [r.to_dict() for r in doc.agents], doc.h, doc.reference
 
 
 CASES = [("square", SQUARE, SQUARE_EDGES, SQUARE_W, None)] + [
@@ -98,10 +87,7 @@ def test_per_agent_law_equals_matrix_form(name, ref, edges, w, k, data) -> None:
 
 @pytest.mark.parametrize("name", ["paper8", "zhao8", "cage3d"])  # gain route, PSD route, 3D
 def test_real_design_matrix_form_and_lemma(name: str) -> None:
-    real = _real_design_rows(name)
-    if real is None:
-        pytest.skip(f"swarmctl.formation.design / configs/{name}.yaml not available")
-    rows, h, ref = real
+    rows, h, ref = _real_design_rows(name)
     ref = np.asarray(ref, float)
     m = ref.shape[1]
     KL, Lmu = matrices(rows, m)
@@ -224,28 +210,6 @@ def test_old_or_duplicate_modes_are_ignored() -> None:
     s = ModeSchedule(_M(0, 0.0))
     assert s.offer(_M(2, 1.0)) and not s.offer(_M(2, 1.0)) and not s.offer(_M(1, 0.5))
     assert not s.at_tick(0.9) and s.at_tick(1.0) and s.active.seq == 2
-
-
-@pytest.mark.parametrize("mutate, match", [
-    (lambda r: r.pop("k"), "k is missing"),
-    (lambda r: r.update(k=0), "zero gain"),
-    (lambda r: r.update(neighbours=[2, 2, 3]), "repeats"),
-    (lambda r: r.update(weights=[1.0]), "list of 3 numbers"),
-    (lambda r: r["mu"].pop("E12"), "missing"),
-    (lambda r: r["mu"].update(t1=[0, float("nan"), 0]), "finite"),
-    (lambda r: r.update(id=0), "1..65535"),
-])
-def test_row_validation_names_the_field(mutate, match) -> None:
-    row = design_rows(SQUARE, SQUARE_EDGES, SQUARE_W)[0]
-    mutate(row)
-    with pytest.raises(Exception, match=match):
-        AgentRow.from_dict(row, 2)
-
-
-def test_row_round_trip() -> None:
-    row = design_rows(SQUARE, SQUARE_EDGES, SQUARE_W)[2]
-    r = AgentRow.from_dict(row, 2)
-    assert AgentRow.from_dict(r.to_dict(), 2) == r and r.dimension == 2
 
 
 def test_3d_uses_the_law_for_vz_and_2d_ignores_z_differences() -> None:

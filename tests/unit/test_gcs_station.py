@@ -21,7 +21,7 @@ from swarmctl.bus.codec import (
 from swarmctl.config.swarm import parse_mission, parse_swarm
 from swarmctl.gcs import GcsOptions, GroundStation
 from swarmctl.runrecord import read_events
-from tests.unit.test_gcs_modes import DESIGN
+from tests.unit.formation.gen import OCTAGON, octagon8
 
 MISSION = {"on_agent_lost": "land", "phases": [
     {"action": "takeoff"}, {"mode": "form", "until": {"converged": 0.05}},
@@ -34,7 +34,7 @@ def gcs(tmp_path):
     cfg = parse_swarm({"name": "t", "formation": "f.yaml", "kappa": 1.0,
                        "control": {"rate_hz": 50, "activation_margin": 0.3}},
                       str(tmp_path / "s.yaml"))
-    g = GroundStation(cfg, DESIGN, parse_mission(MISSION, "m.yaml"),
+    g = GroundStation(cfg, octagon8(), parse_mission(MISSION, "m.yaml"),
                       GcsOptions(run_dir=tmp_path / "run", lost_after=1.0))
     yield g
     g.recorder.close()
@@ -88,8 +88,7 @@ def _status(i, phase=Phase.FLYING, stale=()):
 def _feed(g, i, phase=Phase.FLYING, pos=None, stale=()):
     key = g.keys.status(i)
     g.on_status(key, encode(_status(i, phase, stale)))
-    p = pos if pos is not None else (DESIGN["reference"][i - 1][0] * 4,
-                                     DESIGN["reference"][i - 1][1] * 4, 3.0)
+    p = pos if pos is not None else (OCTAGON[i - 1][0] * 4, OCTAGON[i - 1][1] * 4, 3.0)
     st = AgentState(i, 1, time.time(), p, (0.0, 0.0, 0.0), 1)
     g.on_state(g.keys.pose(i), encode(st))
     g.agents[i].alive = g.agents[i].seen_alive = True
@@ -133,9 +132,7 @@ def test_no_mode_or_hold_once_landing(gcs):
 
 
 def test_too_fast_mode_is_accepted_with_a_clipping_note(tmp_path):
-    from tests.e2e._swarm_design import stand_in_design
-
-    design = stand_in_design()
+    design = octagon8()
     (tmp_path / "f.yaml").write_text("name: f\n")
     cfg = parse_swarm({"name": "t", "formation": "f.yaml", "control": {"h": 2.0},
                        "vehicles": {"speed_limit": 1.0}}, str(tmp_path / "s.yaml"))

@@ -1,5 +1,5 @@
 """The launcher's preparation: seeded scattered homes, per-agent settings with only that agent's
-row, the emulator config, and missions refused before anything starts."""
+row, the emulator config, and missions or control periods refused before anything starts."""
 
 from __future__ import annotations
 
@@ -10,10 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from swarmctl.formation.document import Design
 from swarmctl.launch import LaunchError, prepare, scatter_homes
-from tests.unit.test_gcs_modes import DESIGN
+from tests.unit.formation.gen import OCTAGON, ill_conditioned, ill_conditioned_yaml, octagon8
 
-REF = np.array(DESIGN["reference"], float)
+REF = np.array(OCTAGON, float)
 
 
 @settings(max_examples=30, deadline=None)
@@ -33,23 +34,15 @@ def test_impossible_scatter_is_a_clear_error():
         scatter_homes(50, 1.0, 2.0, 1)
 
 
-def _design_with_rows() -> dict:
-    d = json.loads(json.dumps(DESIGN))
-    n = d["n"]
-    d["agents"] = [{"id": i, "k": 1.0, "neighbours": [j for j in range(1, n + 1) if j != i],
-                    "weights": [0.1] * (n - 1),
-                    "mu": {b: [0.0] * (n - 1) for b in ("t1", "t2", "E11", "E12", "E21", "E22")}}
-                   for i in range(1, n + 1)]
-    return d
-
-
-def _config(tmp_path, mission: str) -> str:
-    (tmp_path / "f.yaml").write_text("name: f\n")
+def _config(tmp_path, mission: str, control: str = "h: 1.0", formation: str = "name: f\n"
+            ) -> str:
+    (tmp_path / "f.yaml").write_text(formation)
     (tmp_path / "m.yaml").write_text(mission)
     cfg = tmp_path / "s.yaml"
     cfg.write_text("name: prep\nformation: f.yaml\nmission: m.yaml\nscale: 4\n"
                    "vehicles: {altitude: 5, altitude_step: 0.5, speed_limit: 2.5, "
-                   "scatter: {radius: 2, min_separation: 1, seed: 3}}\ncontrol: {h: 1.0}\n")
+                   "scatter: {radius: 2, min_separation: 1, seed: 3}}\ncontrol: {" + control +
+                   "}\n")
     return str(cfg)
 
 
@@ -61,7 +54,7 @@ GOOD = """phases:
 
 
 def test_prepare_writes_only_each_agents_row(tmp_path):
-    plan = prepare(_config(tmp_path, GOOD), design=_design_with_rows(), run_dir=tmp_path / "run")
+    plan = prepare(_config(tmp_path, GOOD), design=octagon8(), run_dir=tmp_path / "run")
     lay = plan.layout
     sim = json.loads(lay.sim_config.read_text())
     assert [v["sysid"] for v in sim["vehicles"]] == list(range(1, 9))
@@ -85,14 +78,69 @@ def test_prepare_writes_only_each_agents_row(tmp_path):
     assert len(set(plan.bus_ports)) == 8
     run = json.loads(lay.run_json.read_text())
     assert run["state"] == "prepared" and run["n"] == 8
+    # the run's design.json is the design itself, and each settings row is that agent's row
+    assert Design.from_json(json.loads(lay.design.read_text()), str(lay.design)) == octagon8()
+    from swarmctl.agent.settings import load_settings
+
+    assert load_settings(lay.agent_settings(3)).row == octagon8().agents[2]
 
 
 def test_prepare_refuses_a_mission_with_an_unknown_mode(tmp_path):
     bad = GOOD.replace("spin", "warp")
     with pytest.raises(LaunchError) as info:
-        prepare(_config(tmp_path, bad), design=_design_with_rows(), run_dir=tmp_path / "run")
+        prepare(_config(tmp_path, bad), design=octagon8(), run_dir=tmp_path / "run")
     assert "m.yaml: phases[1]" in str(info.value) and "unknown mode 'warp'" in str(info.value)
     assert not (tmp_path / "run").exists()  # refused before anything was written or started
+
+
+def test_a_design_whose_period_limit_is_microseconds_is_refused_with_the_fix(tmp_path):
+    """margin 2e-5 -> h 2e4 -> the agents' loop is stable only below ~53 us: no control rate
+    can fly it, nor a lower h, nor slower modes; only a better-conditioned framework."""
+    design = ill_conditioned(1e-5)
+    assert design.stress.margin < 1e-4 and design.control_period_max < 1e-4
+    mission = GOOD.replace("spin", "consensus")
+    with pytest.raises(LaunchError) as info:
+        prepare(_config(tmp_path, mission, control="rate_hz: 50"), design=design,
+                run_dir=tmp_path / "run")
+    msg = str(info.value)
+    assert msg.startswith(f"{tmp_path / 's.yaml'}: control: the largest stable control period is ")
+    limit = float(msg.split("control period is ")[1].split(" µs")[0])
+    assert limit == pytest.approx(1e6 * design.max_period(design.modes["consensus"].field,
+                                                           design.h), rel=2e-3)
+    assert "shorter than the control period 20 ms (50 Hz)" in msg
+    assert f"at h = {design.h:.3g}" in msg
+    assert "a faster control rate is no fix" in msg and "at most 400" in msg
+    assert "a lower h is no fix" in msg and "slower modes are no fix" in msg
+    assert "more edges or a better-conditioned reference shape" in msg
+    assert f"stress margin is {design.stress.margin:.3g}" in msg
+    assert not (tmp_path / "run").exists()  # refused before anything was written or started
+
+
+def test_a_period_limit_of_milliseconds_is_refused_with_the_rate_that_flies_it(tmp_path):
+    design = ill_conditioned(1e-3)  # limit ~5 ms at its h of ~200
+    with pytest.raises(LaunchError) as info:
+        prepare(_config(tmp_path, GOOD.replace("spin", "consensus"), control="rate_hz: 50"),
+                design=design, run_dir=tmp_path / "run")
+    msg = str(info.value)
+    need = int(msg.split("raise control.rate_hz to at least ")[1].split(" Hz")[0])
+    assert 1 / need <= design.control_period_max < 1 / (need - 1)
+    assert not (tmp_path / "run").exists()
+    plan = prepare(_config(tmp_path, GOOD.replace("spin", "consensus"),
+                           control=f"rate_hz: {need}, stale_after: 0.5, activation_margin: 0.3"),
+                   design=design, run_dir=tmp_path / "run")  # the fix it names flies
+    assert plan.n == 6
+
+
+def test_swarmctl_run_refuses_the_ill_conditioned_design_before_starting(tmp_path, capsys):
+    from swarmctl.cli import main
+
+    cfg = _config(tmp_path, GOOD.replace("spin", "consensus"), control="rate_hz: 50",
+                  formation=ill_conditioned_yaml(1e-5))
+    assert main(["run", cfg, "--run-dir", str(tmp_path / "run"), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("swarmctl run: error: ") and "Traceback" not in err
+    assert "µs" in err and "more edges or a better-conditioned reference shape" in err
+    assert not (tmp_path / "run").exists()
 
 
 def test_vehicle_ports_avoid_the_ephemeral_range():

@@ -1,12 +1,11 @@
-"""Formation YAML validation (specific messages) and the `swarmctl design` command."""
+"""Formation YAML validation: specific messages, also through the CLI (the `swarmctl design` command
+itself: tests/unit/commands/test_design.py)."""
 
 from __future__ import annotations
 
-import json
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from swarmctl.cli import main
@@ -128,53 +127,3 @@ def test_cli_prints_formation_errors_without_traceback(tmp_path, capsys) -> None
     assert main(["design", str(path)]) == 2
     err = capsys.readouterr().err
     assert "does not span R^2" in err and "Traceback" not in err
-
-
-def test_cli_design_report(capsys) -> None:
-    assert main(["design", str(ROOT / "configs" / "zhao8.yaml")]) == 0
-    out = capsys.readouterr().out
-    assert "stress route: psd" in out and "universally rigid" in out
-    assert "recommended h =" in out and "coverage" in out and "(-0.5, 0.5)" in out
-
-
-def test_cli_design_json_matches_the_documented_schema(capsys) -> None:
-    assert main(["design", str(ROOT / "configs" / "zhao8.yaml"), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    assert doc["schema"] == "swarmctl.design/1" and doc["n"] == 8 and doc["dimension"] == 2
-    for key in ("formation", "source", "reference", "centroid", "edges", "stress", "basis",
-                "motions", "modes", "gain", "control_period_max", "agents"):
-        assert key in doc
-    assert doc["basis"] == ["t1", "t2", "E11", "E12", "E21", "E22"]
-    assert doc["stress"]["route"] == "psd" and len(doc["stress"]["weights"]) == 15
-    assert doc["edges"][0] == [1, 2]
-    for mode in doc["modes"].values():
-        assert set(mode) >= {"T", "t", "kind", "description"}
-    pm = doc["gain"]["per_mode"]["coverage"]
-    assert pm["fixed_point"] == pytest.approx([-0.5, 0.5])
-    assert set(pm) >= {"h_critical", "theorem_bound", "off_shape_abscissa",
-                       "on_shape_eigenvalues", "max_period"}
-    # an agent's row is enough to rebuild its control law: check u = A p row by row
-    P = np.array(doc["reference"], float) * 1.3 + 0.2
-    T = np.array(doc["modes"]["escort"]["T"])
-    t = np.array(doc["modes"]["escort"]["t"])
-    coords = np.concatenate([t, T.reshape(-1)])
-    h = doc["gain"]["h"]
-    u = np.zeros_like(P)
-    for row in doc["agents"]:
-        i = row["id"] - 1
-        for q, j1 in enumerate(row["neighbours"]):
-            z = P[i] - P[j1 - 1]
-            mu = sum(c * row["mu"][b][q] for c, b in zip(coords, doc["basis"], strict=True))
-            u[i] += -h * row["k"] * row["weights"][q] * z + mu * z
-        assert row["mu_residual"] < 1e-12
-    # P is an affine image of p*, so u is the escort field mapped by the same A (Lemma 1)
-    ref = np.array(doc["reference"], float) - np.array(doc["centroid"])
-    assert np.allclose(u, 1.3 * (ref @ T.T + t), atol=1e-9)
-
-
-def test_cli_paper8_json_takes_the_gain_route(capsys) -> None:
-    assert main(["design", str(ROOT / "configs" / "paper8.yaml"), "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
-    assert doc["stress"]["route"] == "gain"
-    assert any(k < 0 for k in doc["stress"]["gains"])
-    assert doc["stress"]["margin"] == pytest.approx(0.35, abs=0.03)
