@@ -28,6 +28,9 @@ if TYPE_CHECKING:
 
 __all__ = ["FORM", "ModeBook", "ModeError", "activation_time", "flown_h", "parse_params"]
 
+RATE_HZ_MAX = 400.0  # the largest control.rate_hz a swarm config accepts (config/swarm.py)
+USEFUL_DECAY = GainSpec().min_decay  # 1/s: the slowest convergence the design step aims for
+
 
 class ModeError(SwarmctlError):
     """A mode request the GCS refuses (the swarm keeps its current mode)."""
@@ -56,7 +59,8 @@ class ModeBook:
     """Resolves mode names and parameters against one design document (docs/design-json.md).
 
     With `h` (the gain the agents fly), `resolve` also refuses fields whose off-shape dynamics
-    would not be stable at that h: such a mode would tear the formation apart.
+    would not be stable at that h: such a mode would tear the formation apart; and
+    `period_problem` says whether the agents' sampled loop keeps them stable at a control period.
     """
 
     def __init__(self, design: Design, kappa: float = 1.0, h: float | None = None) -> None:
@@ -147,7 +151,7 @@ class ModeBook:
         # field) still converges at a useful rate: they are a fix if that h flies this period.
         zero = AffineField.zero(design.dimension)
         h_hold = design.h_for_decay(zero, USEFUL_DECAY)
-        p_hold = design.max_period(zero, h_hold)
+        p_hold = design.max_period(zero, h_hold) if math.isfinite(h_hold) else 0.0
         if p_hold >= period:
             fixes.append(f"slower modes (a lower kappa, rate or omega) need a lower h: down to "
                          f"h = {h_hold:.3g}, where the period limit is {_duration(p_hold)}")
@@ -159,10 +163,6 @@ class ModeBook:
                      f"{design.stress.margin:.3g}, and the h a convergence rate needs grows as "
                      f"1/margin")
         return "; ".join(fixes)
-
-
-RATE_HZ_MAX = 400.0  # the largest control.rate_hz a swarm config accepts (config/swarm.py)
-USEFUL_DECAY = GainSpec().min_decay  # 1/s: the slowest convergence the design step aims for
 
 
 def _duration(seconds: float) -> str:

@@ -78,15 +78,18 @@ def wait_phase(run_dir: Path, phase: str, timeout: float) -> dict:
 
 
 def bad_inputs(run_dir: Path) -> dict:
-    """Test 6 while the swarm flies: refused mode requests and garbage on the bus."""
+    """Test 6 while the swarm flies: refused mode requests and garbage on the bus; first the
+    status table (and when it was asked: on a loaded host a phase may end meanwhile)."""
     out = {}
+    t0 = time.time()
+    r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
+                       capture_output=True, text=True, timeout=60)
+    out["status"] = (r.returncode, r.stdout + r.stderr)
+    out["status_window"] = (t0, time.time())
     for name, extra in (("warp", []), ("escort", ["agent=42"])):
         r = subprocess.run([PY, "-m", "swarmctl", "mode", name, *extra, "--run", str(run_dir)],
                            capture_output=True, text=True, timeout=60)
         out[name] = (r.returncode, r.stderr)
-    r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
-                       capture_output=True, text=True, timeout=60)
-    out["status"] = (r.returncode, r.stdout + r.stderr)
     from swarmctl.bus.config import BusConfig
     from swarmctl.bus.keys import SwarmKeys
     from swarmctl.bus.session import open_bus
@@ -308,7 +311,15 @@ def test_status_table_while_flying(flight):
     code, text = flight["bad"]["status"]
     assert code == 0, text
     lines = text.splitlines()
-    assert "swarm e2e8: phase consensus" in lines[0] and "alive 8/8" in lines[0]
+    # the phase the GCS was in while the table was asked for: consensus, unless the host was
+    # so loaded that the 8 s phase ended before the status command got its answer
+    t0, t1 = flight["bad"]["status_window"]
+    phases = [(e["t"], e["phase"]) for e in read_events(flight["run_dir"], "phase")]
+    during = {p for k, (t, p) in enumerate(phases)
+              if t <= t1 and (k + 1 == len(phases) or phases[k + 1][0] >= t0)}
+    assert "consensus" in during
+    assert any(f"swarm e2e8: phase {p}," in lines[0] for p in during), (lines[0], during)
+    assert "alive 8/8" in lines[0]
     assert "shape error 0.0" in lines[0]
     rows = [ln.split() for ln in lines[2:] if ln.strip() and ln.split()[0].isdigit()]
     assert [int(r[0]) for r in rows] == list(range(1, 9))
