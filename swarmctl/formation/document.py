@@ -1,5 +1,5 @@
-"""The design document: what the design step produces and the launcher, the ground station and
-the agents use, as frozen typed values (docs/design-json.md is its JSON form).
+"""The design document: what the design step produces and the launcher and the ground station use
+(each agent gets its own row of it), as frozen typed values (docs/design-json.md is its JSON form).
 
 `Design.to_json()` gives the JSON object, `Design.from_json()` validates one back (every mistake
 is a DesignError naming the field, the agent and the fix), and `from_json(to_json(d)) == d`.

@@ -34,7 +34,7 @@ def _random_design(seed: int, n: int, m: int) -> Design:
 
 
 random_designs = st.builds(_random_design, st.integers(0, 10_000), st.integers(5, 8),
-                           st.sampled_from([2, 3])).filter(lambda d: d.n >= d.dimension + 2)
+                           st.sampled_from([2, 3]))
 
 
 def _field(data, m: int, bound: float = 2.0) -> AffineField:
