@@ -78,14 +78,14 @@ def _without_acl(s):
     return dataclasses.replace(s, credentials=dataclasses.replace(s.credentials, acl=None))
 
 
-def _conf(mode: str, sec, listen=(), connect=()):
-    from swarmctl.bus.session import BusConfig
+def _open(mode: str, sec, listen=(), connect=()):
+    """A session through the bus port (checked connected when it connects somewhere)."""
+    from swarmctl.bus.config import BusConfig
+    from swarmctl.bus.session import connect as open_session
 
-    conf = BusConfig(mode=mode, listen=tuple(listen), connect=tuple(connect),
-                     gossip=False).zenoh_config()
-    if sec is not None:
-        sec.apply(conf)
-    return conf
+    return open_session(BusConfig(mode=mode, listen=tuple(listen), connect=tuple(connect),
+                                  gossip=False, connect_timeout=5.0), what="the benchmark",
+                        security=sec)
 
 
 def _free_port() -> int:
@@ -110,23 +110,17 @@ def _client_id(sec):
 
 
 def bench_open(variant: str, secs: dict, opens: int) -> dict:
-    import zenoh
-
-    from swarmctl.bus.session import wait_connected
-
     ep = _ep(variant)
     t0 = time.perf_counter()
-    router = zenoh.open(_conf("router", secs["gcs"], listen=[ep]))
+    router = _open("router", secs["gcs"], listen=[ep])
     router_open = time.perf_counter() - t0
     client, peer = [], []
     try:
         for mode, bucket, n in (("client", client, opens), ("peer", peer, max(1, opens // 3))):
             for _ in range(n):
-                conf = _conf(mode, _client_id(secs["agent-1"]),
-                             listen=["tcp/127.0.0.1:0"] if mode == "peer" else (), connect=[ep])
                 t0 = time.perf_counter()
-                s = zenoh.open(conf)
-                wait_connected(s, 5.0)
+                s = _open(mode, _client_id(secs["agent-1"]),
+                          listen=["tcp/127.0.0.1:0"] if mode == "peer" else (), connect=[ep])
                 bucket.append(time.perf_counter() - t0)
                 s.close()
     finally:
@@ -150,10 +144,8 @@ s.close()
 
 def bench_route(variant: str, secs: dict, messages: int, rate: float) -> dict:
     import psutil
-    import zenoh
 
     from swarmctl.bus.codec import AgentState, encode
-    from swarmctl.bus.session import wait_connected
 
     ep = _ep(variant)
     conf = [("mode", '"router"'), ("listen/endpoints", json.dumps([ep])),
@@ -165,15 +157,13 @@ def bench_route(variant: str, secs: dict, messages: int, rate: float) -> dict:
     try:
         assert proc.stdout.readline().strip() == "ready"
         cpu = psutil.Process(proc.pid)
-        sub = zenoh.open(_conf("client", _client_id(secs["operator"]), connect=[ep]))
-        pub = zenoh.open(_conf("client", _client_id(secs["agent-1"]), connect=[ep]))
+        sub = _open("client", _client_id(secs["operator"]), connect=[ep])
+        pub = _open("client", _client_id(secs["agent-1"]), connect=[ep])
         try:
-            wait_connected(sub, 5.0)
-            wait_connected(pub, 5.0)
             got = [0]
-            s = sub.declare_subscriber("swarm/bench/agent/1/state",
-                                       lambda _: got.__setitem__(0, got[0] + 1))
-            publisher = pub.declare_publisher("swarm/bench/agent/1/state")
+            sub.subscribe("swarm/bench/agent/1/state",
+                          lambda _key, _payload: got.__setitem__(0, got[0] + 1))
+            publisher = pub.publisher("swarm/bench/agent/1/state")
             payload = encode(AgentState(1, 0, time.time(), (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)))
             deadline = time.monotonic() + 10
             while got[0] == 0 and time.monotonic() < deadline:
@@ -196,8 +186,6 @@ def bench_route(variant: str, secs: dict, messages: int, rate: float) -> dict:
             window = time.monotonic() - t0
             used = sum(cpu.cpu_times()[:2]) - c0 - idle * window
             delivered = got[0] - start
-            s.undeclare()
-            publisher.undeclare()
         finally:
             pub.close()
             sub.close()

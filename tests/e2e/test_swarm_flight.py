@@ -28,7 +28,6 @@ import psutil
 import pytest
 
 from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
-from tests.e2e._swarm_design import PAPER8, e1_available, stand_in_design
 from tests.helpers import ProcessGroup
 
 pytestmark = pytest.mark.e2e
@@ -47,34 +46,25 @@ phases:
 """
 
 
-def _write_inputs(d: Path, extra: str = "") -> tuple[Path, dict | None]:
-    design = None
-    h = ""
-    if e1_available():
-        formation = PAPER8
-        h = "h: 1.5, "  # as configs/demo8.yaml (no saturation wind-up on the K route)
-    else:
-        formation = d / "standin8.yaml"
-        formation.write_text("name: standin8\n")
-        design = stand_in_design()
+PAPER8 = Path(__file__).resolve().parents[2] / "configs" / "paper8.yaml"
+
+
+def _write_inputs(d: Path, extra: str = "") -> Path:
+    """The swarm config (paper8, as configs/demo8.yaml flies it; `extra`: more lines of it) and
+    the mission, in d."""
     (d / "mission.yaml").write_text(MISSION)
     cfg = d / "swarm.yaml"
     cfg.write_text(
-        f"name: e2e8\nformation: {formation}\nmission: mission.yaml\nscale: 4.0\n"
+        f"name: e2e8\nformation: {PAPER8}\nmission: mission.yaml\nscale: 4.0\n"
         "vehicles: {altitude: 3.0, speed_limit: 3.0, scatter: {radius: 3, min_separation: 3, "
-        "seed: 8}}\ncontrol: {" + h + "rate_hz: 50, stale_after: 0.5}\n" + extra)
-    return cfg, design
+        "seed: 8}}\n"
+        # h as configs/demo8.yaml (no saturation wind-up on the K route)
+        "control: {h: 1.5, rate_hz: 50, stale_after: 0.5}\n" + extra)
+    return cfg
 
 
-def launch_args(d: Path, cfg: Path, design: dict | None, run_dir: Path) -> list[str]:
-    if design is None:
-        return [PY, "-m", "swarmctl", "run", str(cfg), "--run-dir", str(run_dir), "--no-plots"]
-    (d / "design.json").write_text(json.dumps(design))
-    driver = (
-        "import json,sys\nfrom swarmctl.launch import prepare, Launch\n"
-        f"plan = prepare({str(cfg)!r}, design=json.load(open({str(d / 'design.json')!r})), "
-        f"run_dir={str(run_dir)!r})\nsys.exit(Launch(plan).run())\n")
-    return [PY, "-c", driver]
+def launch_args(cfg: Path, run_dir: Path) -> list[str]:
+    return [PY, "-m", "swarmctl", "run", str(cfg), "--run-dir", str(run_dir), "--no-plots"]
 
 
 def wait_phase(run_dir: Path, phase: str, timeout: float) -> dict:
@@ -89,15 +79,18 @@ def wait_phase(run_dir: Path, phase: str, timeout: float) -> dict:
 
 
 def bad_inputs(run_dir: Path) -> dict:
-    """Test 6 while the swarm flies: refused mode requests and garbage on the bus."""
+    """Test 6 while the swarm flies: refused mode requests and garbage on the bus; first the
+    status table (and when it was asked: on a loaded host a phase may end meanwhile)."""
     out = {}
+    t0 = time.time()
+    r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
+                       capture_output=True, text=True, timeout=60)
+    out["status"] = (r.returncode, r.stdout + r.stderr)
+    out["status_window"] = (t0, time.time())
     for name, extra in (("warp", []), ("escort", ["agent=42"])):
         r = subprocess.run([PY, "-m", "swarmctl", "mode", name, *extra, "--run", str(run_dir)],
                            capture_output=True, text=True, timeout=60)
         out[name] = (r.returncode, r.stderr)
-    r = subprocess.run([PY, "-m", "swarmctl", "status", "--run", str(run_dir)],
-                       capture_output=True, text=True, timeout=60)
-    out["status"] = (r.returncode, r.stdout + r.stderr)
     from swarmctl.bus.config import BusConfig
     from swarmctl.bus.keys import SwarmKeys
     from swarmctl.bus.session import open_bus
@@ -122,11 +115,11 @@ def launched_swarm(d: Path, extra: str = ""):
     """`swarmctl run` of the 8-agent test swarm in d (`extra`: more lines of its config), once
     it flies consensus; stopped on exit."""
     run_dir = d / "run"
-    cfg, design = _write_inputs(d, extra)
+    cfg = _write_inputs(d, extra)
     group = ProcessGroup()
     log = open(d / "launcher.log", "w")
     try:
-        proc = group.start(launch_args(d, cfg, design, run_dir), stdout=log,
+        proc = group.start(launch_args(cfg, run_dir), stdout=log,
                            stderr=subprocess.STDOUT)
         wait_phase(run_dir, "consensus", 150)
         yield proc, run_dir
@@ -320,7 +313,15 @@ def test_status_table_while_flying(flight):
     code, text = flight["bad"]["status"]
     assert code == 0, text
     lines = text.splitlines()
-    assert "swarm e2e8: phase consensus" in lines[0] and "alive 8/8" in lines[0]
+    # the phase the GCS was in while the table was asked for: consensus, unless the host was
+    # so loaded that the 8 s phase ended before the status command got its answer
+    t0, t1 = flight["bad"]["status_window"]
+    phases = [(e["t"], e["phase"]) for e in read_events(flight["run_dir"], "phase")]
+    during = {p for k, (t, p) in enumerate(phases)
+              if t <= t1 and (k + 1 == len(phases) or phases[k + 1][0] >= t0)}
+    assert "consensus" in during
+    assert any(f"swarm e2e8: phase {p}," in lines[0] for p in during), (lines[0], during)
+    assert "alive 8/8" in lines[0]
     assert "shape error 0.0" in lines[0]
     rows = [ln.split() for ln in lines[2:] if ln.strip() and ln.split()[0].isdigit()]
     assert [int(r[0]) for r in rows] == list(range(1, 9))
