@@ -16,7 +16,9 @@ What a real swarm adds breaks linearity or continuity, and is integrated by `sim
 * zero-order hold with control period dt: u held between ticks t_k = k dt; for the integrator
   plant this is exactly P_{k+1} = P_k + dt A P_k (Euler is the *true* discrete-time system here),
 * transport delay tau: u(t) = A P(t - tau), with P(s) = P(0) for s < 0 (history buffer),
-* first-order vehicle velocity lag T_v: dV/dt = (u - V) / T_v, dP/dt = V, V(0) = 0.
+* first-order vehicle velocity lag T_v: dV/dt = (u - V) / T_v, dP/dt = V, V(0) = 0,
+* a per-agent command filter u <- F(t, P, u) (e.g. collision avoidance, swarmctl.avoidance):
+  a callable, so this module stays pure mathematics and knows nothing of what it filters.
 
 A swarm-level scaling kappa (multiplying the whole Lmu) keeps S invariant; per-agent saturation
 does not.
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +73,9 @@ class Variant:
     delay: float = 0.0  # transport delay tau [s]
     lag: float | None = None  # first-order vehicle velocity time constant [s]
     step: float | None = None  # RK4 step [s]; default from the spectral radius of A
+    # command filter U = filter(t, P, U_nom), (n, m) arrays, applied before the speed limit
+    # (every RK4 stage; once per period with a ZOH period). P: the current true positions.
+    filter: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         for name in ("saturate", "period", "lag", "step"):
@@ -87,6 +93,7 @@ class Variant:
         """True when the loop is the ideal continuous linear one (exact expm applies)."""
         return (
             self.saturate is None and self.period is None and self.delay == 0 and self.lag is None
+            and self.filter is None
         )
 
 
@@ -281,7 +288,8 @@ def simulate(
 ) -> Trajectory:
     """Closed loop with the effects in `variant`: exact expm when linear, RK4 otherwise.
 
-    The command is u(t) = sat(A P(t - tau)), held over each control period if one is given; the
+    The command is u(t) = sat(F(t, P(t), A P(t - tau))) (F the optional filter, else the
+    identity), held over each control period if one is given; the
     vehicle follows it exactly (dP/dt = u) or through a first-order lag (dV/dt = (u - V)/T_v).
     With a period and no lag each step is the exact map P_{k+1} = P_k + dt sat(A P(t_k - tau)).
     """
@@ -300,7 +308,10 @@ def simulate(
 
     def command(t: float, P: np.ndarray) -> np.ndarray:
         Pd = P if tau == 0 else history.at(t - tau)
-        return _saturate(np.asarray(A @ Pd), variant.saturate)
+        U = np.asarray(A @ Pd)
+        if variant.filter is not None:
+            U = np.asarray(variant.filter(t, P, U), dtype=float)
+        return _saturate(U, variant.saturate)
 
     def rhs(t: float, P: np.ndarray, V: np.ndarray | None, held: np.ndarray | None):
         u = held if held is not None else command(t, P)
