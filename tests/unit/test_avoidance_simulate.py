@@ -1,0 +1,117 @@
+"""The safety filter in the offline closed loop (formation.simulate's filter hook).
+
+Frameworks: random generic references with the complete graph (tests/unit/formation/gen.py),
+designed by the formation engine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sim.separation import min_separation
+from swarmctl.avoidance import Barrier, SwarmFilter
+from swarmctl.formation.motion import AffineField
+from swarmctl.formation.shape import shape_error
+from swarmctl.formation.simulate import Variant, sample_times, simulate
+from tests.unit.formation.gen import complete_edges, config_of, random_points
+
+D_SAFE = 1.0
+
+
+def design(seed: int, n: int, m: int, spacing: float):
+    from swarmctl.formation.design import design_formation
+
+    return design_formation(config_of(random_points(seed, n, m) * spacing, complete_edges(n)))
+
+
+def scattered(seed: int, n: int, m: int, side: float, gap: float) -> np.ndarray:
+    """n points in a cube of `side`, pairwise >= gap (rejection sampling)."""
+    rng = np.random.default_rng(seed + 7)
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = rng.uniform(-side / 2, side / 2, m)
+        if all(np.linalg.norm(p - q) >= gap for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def min_over(traj) -> float:
+    return min(min_separation(P, D_SAFE)[0] for P in traj.positions)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10_000), st.integers(5, 8), st.sampled_from([2, 3]),
+       st.sampled_from(["consensus", "spin"]), st.floats(0.3, 1.5))
+def test_filtered_loop_keeps_the_separation(seed, n, m, mode, spacing) -> None:
+    """From any start with every pair >= D_s, the sampled filtered loop (ZOH, gamma dt <= 1)
+    never brings a pair closer than D_s, even in a mode that shrinks the formation to a
+    point (consensus) or with a reference smaller than the vehicles."""
+    d = design(seed, n, m, spacing)
+    barrier = Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=2.0)
+    period = 0.05
+    barrier.check_period(period)
+    field = d.mode_field(mode).scaled(2.0)
+    A = d.closed_loop(field)
+    P0 = scattered(seed, n, m, side=2.5 * n ** (1 / m), gap=D_SAFE * 1.02)
+    hook = SwarmFilter(barrier)
+    times = sample_times(15.0, dt=period / 2)  # between ticks too (Hermite is exact here)
+    tr = simulate(A, P0, times, Variant(saturate=barrier.max_speed, period=period,
+                                        filter=hook))
+    assert min_over(tr) >= D_SAFE * (1 - 1e-7)
+    assert tr.speeds().max() <= barrier.max_speed * (1 + 1e-9)
+    assert hook.infeasible.sum() == 0  # a safe start keeps the QP feasible
+    if mode == "consensus":  # it shrinks the formation to a point: the filter had to act
+        assert hook.interventions.sum() > 0
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 10_000), st.integers(5, 8), st.sampled_from([2, 3]),
+       st.sampled_from(["hold", "spin"]))
+def test_far_apart_the_filter_changes_nothing_and_the_loop_converges(seed, n, m, mode) -> None:
+    """Vehicles that stay farther apart than the barrier's relevant distance fly exactly the
+    unfiltered loop, which converges to the affine set S."""
+    barrier = Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=50.0)
+    far = barrier.relevant_distance()
+    ref = random_points(seed, n, m)
+    gaps = np.linalg.norm(ref[:, None] - ref[None], axis=2)[np.triu_indices(n, 1)]
+    d = design(seed, n, m, spacing=3.0 * far / gaps.min())
+    rng = np.random.default_rng(seed)
+    R = np.linalg.qr(rng.standard_normal((m, m)))[0]
+    A0 = R @ np.diag(rng.uniform(1.0, 1.5, m))
+    ref = np.asarray(d.reference)  # centred
+    P0 = ref @ A0.T + rng.standard_normal(m) * 5 + rng.standard_normal((n, m)) * 0.2 * far
+    A = d.closed_loop(d.mode_field(mode).scaled(0.2))
+    times = sample_times(20.0, dt=0.1)
+    hook = SwarmFilter(barrier)
+    # the same integrator (RK4) with an identity filter, so the comparison can be exact
+    plain = simulate(A, P0, times, Variant(filter=lambda t, P, U: U))
+    assert min_over(plain) > far  # the premise: never within the barrier's reach
+    filtered = simulate(A, P0, times, Variant(filter=hook))
+    assert hook.interventions.sum() == 0
+    assert np.array_equal(filtered.positions, plain.positions)
+    assert shape_error(ref, filtered.final) < 1e-3
+
+
+@pytest.mark.parametrize("seed, m, spacing, order", [
+    (8, 2, 1.0, "shift"), (7, 2, 10.0, "reverse"), (7, 3, 1.7, "shift"), (6, 3, 2.4, "shift")])
+def test_crossing_acquisition_keeps_apart_and_still_converges(seed, m, spacing, order) -> None:
+    """Agents start on each other's reference spots (a permutation: not an affine image), so
+    acquisition crosses paths and, unfiltered, passes pairs closer than D_s. Filtered: every
+    pair stays >= D_s and the formation is still acquired (the acquired image is roomy)."""
+    n = 6 if m == 2 else 7
+    d = design(seed, n, m, spacing=spacing)
+    ref = np.asarray(d.reference)
+    perm = list(range(1, n)) + [0] if order == "shift" else list(range(n))[::-1]
+    P0 = ref[perm]
+    A = d.closed_loop(AffineField.zero(m))
+    times = sample_times(60.0, dt=0.05)
+    plain = simulate(A, P0, times, Variant(saturate=2.0, period=0.05))
+    hook = SwarmFilter(Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=2.0))
+    tr = simulate(A, P0, times, Variant(saturate=2.0, period=0.05, filter=hook))
+    assert min_over(plain) < D_SAFE  # the premise: the paths do cross
+    assert min_over(tr) >= D_SAFE * (1 - 1e-7)
+    assert hook.interventions.sum() > 0 and hook.stalled.sum() == 0
+    assert shape_error(ref, tr.final) < 1e-9
