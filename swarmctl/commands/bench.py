@@ -14,6 +14,7 @@ BENCHES = {
     "simulate": "swarmctl.bench.simulate",
     "sim": "sim.bench",
     "swarm": "swarmctl.bench.swarm",
+    "safety": "swarmctl.bench.safety",
 }
 
 
