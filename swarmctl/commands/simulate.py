@@ -278,6 +278,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--shape-plot", metavar="PNG", help="write shape error and max speed vs time (log axis)"
     )
+    parser.add_argument("--avoid", type=float, metavar="D_SAFE",
+                        help="collision-avoidance filter keeping pairs >= D_SAFE m apart "
+                             "(needs --saturate: the speed limit bounds how far it looks)")
+    parser.add_argument("--gamma", type=float, default=4.0,
+                        help="barrier gain of --avoid [1/s] (4; gamma x --period <= 1)")
+    parser.add_argument("--warn-distance", type=float, metavar="M",
+                        help="near-miss distance of the separation summary (D_SAFE or 1 m)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -286,7 +293,9 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.config, args.mode, h=args.h, scale=args.scale)
     P0 = initial_positions(args.init, sc.reference, args.seed, args.spread)
     times = sample_times(args.duration, dt=args.dt, samples=args.samples)
-    variant = Variant(args.saturate, args.period, args.delay or 0.0, args.lag, args.step)
+    hook = _avoidance(args)
+    variant = Variant(args.saturate, args.period, args.delay or 0.0, args.lag, args.step,
+                      filter=hook)
     abscissa, max_period = off_shape(sc.A, sc.reference) if sc.A.shape[0] <= 600 else (None, None)
     t0 = time.perf_counter()
     tr = simulate(sc.A, P0, times, variant)
@@ -313,6 +322,7 @@ def run(args: argparse.Namespace) -> int:
         f"max speed {s['speed_max']:.4g} m/s"
     )
     print(f"  size growth x{s['size_growth']:.4g} (RMS radius final / initial)")
+    _print_separation(args, tr, hook)
     if args.out:
         print(f"  trajectory -> {write_trajectory(args.out, sc, tr)}")
     if args.plot:
@@ -344,3 +354,44 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"  shape plot -> {png}")
     return 0
+
+
+def _avoidance(args: argparse.Namespace):
+    """The swarm-wide safety filter of --avoid (swarmctl.avoidance), or None."""
+    if args.avoid is None:
+        return None
+    from swarmctl.avoidance import AvoidanceError, Barrier, SwarmFilter
+
+    if args.saturate is None:
+        raise SimulateError("--avoid needs --saturate V: the filter keeps commands within the "
+                            "speed limit, which also bounds how far it has to look")
+    try:
+        barrier = Barrier(d_safe=args.avoid, gamma=args.gamma, max_speed=args.saturate)
+        if args.period:
+            barrier.check_period(args.period)
+    except AvoidanceError as exc:
+        raise SimulateError(f"--avoid/--gamma: {exc}") from None
+    return SwarmFilter(barrier)
+
+
+def _print_separation(args: argparse.Namespace, tr: Trajectory, hook) -> None:
+    """Minimum separation and near misses on the trajectory's samples (sim.separation)."""
+    from sim.separation import SeparationMonitor
+
+    warn = args.warn_distance or args.avoid or 1.0
+    if not (math.isfinite(warn) and warn > 0):
+        raise SimulateError(f"--warn-distance must be > 0 m, got {warn}")
+    mon = SeparationMonitor(warn, 0.5 * warn)
+    for t, P in zip(tr.times, tr.positions, strict=True):
+        mon.update(float(t), P)
+    mon.finish()
+    pair = "" if mon.min_pair is None else (
+        f" (agents {mon.min_pair[0]}-{mon.min_pair[1]} at t = {mon.min_time:.3g} s)")
+    print(f"  separation: min {mon.min_distance:.4g} m{pair}; {mon.near_misses} near misses "
+          f"(< {warn:g} m), {mon.collisions} collisions (< {0.5 * warn:g} m) on the samples")
+    if hook is not None and hook.calls:
+        n = tr.positions.shape[1]
+        share = hook.interventions.sum() / (hook.calls * n)
+        print(f"  avoidance (d_safe {args.avoid:g} m, gamma {args.gamma:g}): intervened in "
+              f"{100 * share:.2f} % of agent-commands, infeasible {int(hook.infeasible.sum())}, "
+              f"stalled {int(hook.stalled.sum())} ({hook.calls} filter calls)")
