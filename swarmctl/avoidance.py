@@ -21,11 +21,13 @@ with u_nom its formation command. Solved exactly (:func:`safe_velocity`): the li
 dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983) with the identity
 Hessian (at most m constraints are ever active, m = 2 or 3); the speed ball then by the exact
 one-dimensional parametrisation u(s) = Proj_poly(s u_nom), |u(s)| = v_max (the ball's
-multiplier is 1/s - 1), closed form on the final active set.
+multiplier is 1/s - 1), in closed form on the active set (a bisection over s finds that set
+when the unconstrained guess is not it).
 
 Contract
 - Continuous time: if every pair starts with h >= 0 and both agents of a pair satisfy their
-  shares, h never becomes negative (Nagumo), and u = 0 is always feasible, so the QP is feasible.
+  shares, h never becomes negative (Nagumo); u = 0 is then feasible (the geofence half-spaces
+  of :func:`fence_constraints` admit it too), so the QP is always feasible.
 - Sampled (zero-order hold, period dt, the agents' ticks): with a command held over a period,
   h(t + s) = h + 2 s z.(u_i - u_j) + s^2 |u_i - u_j|^2 >= (1 - gamma s) h, so the guarantee holds
   exactly between ticks when gamma dt <= 1 (:meth:`Barrier.check_period`).
@@ -38,8 +40,8 @@ Contract
 - Infeasible (some pair already closer than D_s, boxed in): the formation command is dropped
   and the least-violating stop is returned: the slowest command whose worst normalised
   violation max_j (n_ij.u - c_ij) is the smallest achievable within the speed ball; flagged.
-- When no constraint is near (the common case) u_nom comes back untouched, in a few
-  microseconds of plain Python.
+- When no constraint is near (the common case) u_nom comes back untouched (the same values),
+  after one squared distance per sensed vehicle.
 
 Why a CBF and not ORCA or buffered Voronoi cells: the formation law already produces the desired
 velocity, and the CBF QP is the closed-form-small, minimally invasive correction of exactly that
@@ -54,16 +56,18 @@ confine agents even when nothing is on a collision course.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from operator import mul
 from typing import NamedTuple
 
 import numpy as np
 
+from sim.separation import pairs_within
 from swarmctl.errors import SwarmctlError
 
 _TOL = 1e-10  # feasibility / multiplier tolerance (relative to max(1, v_max))
+STALL_FRACTION = 0.2  # an intervention leaving at most this fraction of the wanted speed stalls
 
 
 class AvoidanceError(SwarmctlError):
@@ -297,8 +301,9 @@ def _project(u0: Sequence[float], N: list[tuple[float, ...]], c: list[float], r:
         else:
             lo = mid
     sol = _polytope_projection([lo * v for v in u0], N, c, tol)
-    assert sol is not None
-    return sol[0], sol[1], True
+    if sol is None:
+        return None
+    return sol[0], sol[1], True  # |u| = r to within the bisection's resolution
 
 
 def _least_violating(m: int, N: list[tuple[float, ...]], c: list[float], r: float,
@@ -499,7 +504,7 @@ class SafetyFilter:
     time); the filter reads no clock.
     """
 
-    def __init__(self, barrier: Barrier, stall_fraction: float = 0.2) -> None:
+    def __init__(self, barrier: Barrier, stall_fraction: float = STALL_FRACTION) -> None:
         self.barrier = barrier
         self.stall_fraction = stall_fraction
         self.ticks = 0
@@ -532,7 +537,9 @@ class SwarmFilter:
     """Every agent's filter at once, as the ``filter`` hook of formation.simulate.Variant:
     ``U = hook(t, P, U_nom)`` with P, U (n, m). Each agent senses every other vehicle within
     the barrier's relevant distance (found on a spatial grid), with the same share; counters
-    accumulate over calls (RK4 calls the hook at every stage, ZOH once per period).
+    accumulate over calls (RK4 calls the hook at every stage, ZOH once per period). Use it with
+    ``Variant(saturate=barrier.max_speed)``: an agent with nothing within reach keeps its
+    command, and the speed limit comes from the simulator's saturation as on the agents.
     """
 
     def __init__(self, barrier: Barrier) -> None:
@@ -543,8 +550,6 @@ class SwarmFilter:
         self.stalled: np.ndarray | None = None
 
     def __call__(self, t: float, P: np.ndarray, U: np.ndarray) -> np.ndarray:
-        from sim.separation import pairs_within
-
         n, m = U.shape
         if self.interventions is None:
             self.interventions = np.zeros(n, int)
@@ -567,10 +572,5 @@ class SwarmFilter:
             self.infeasible[i] += res.infeasible
             want = min(float(np.linalg.norm(U[i])), self.barrier.max_speed)
             self.stalled[i] += (res.intervened and want > 1e-6
-                                and math.hypot(*res.v) <= 0.2 * want)
+                                and math.hypot(*res.v) <= STALL_FRACTION * want)
         return out
-
-
-def swarm_filter(barrier: Barrier) -> Callable[[float, np.ndarray, np.ndarray], np.ndarray]:
-    """The hook for formation.simulate.Variant(filter=...): see :class:`SwarmFilter`."""
-    return SwarmFilter(barrier)
