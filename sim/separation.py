@@ -231,6 +231,7 @@ class SeparationMonitor:
     min_time: float | None = None
     min_pair: tuple[int, int] | None = None
     _open: dict[tuple[int, int], _Open] = field(default_factory=dict, repr=False)
+    _last_min: float = field(default=math.inf, repr=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.warn_distance) and self.warn_distance > 0):
@@ -249,11 +250,17 @@ class SeparationMonitor:
         if idv.shape != (P.shape[0],):
             raise ValueError(f"{len(idv)} ids for {P.shape[0]} positions")
         reach = self.warn_distance + self.hysteresis
-        pairs, dist = pairs_within(P, reach)
+        # one grid pass: out to the reach of the encounters, or (exact_min) a little beyond the
+        # last sample's minimum, where the closest pair almost surely still is
+        query = reach
+        if self.exact_min and math.isfinite(self._last_min):
+            query = max(reach, 1.05 * self._last_min)
+        pairs, dist = pairs_within(P, query)
         ida, idb = idv[pairs[:, 0]], idv[pairs[:, 1]]
         lo, hi = np.minimum(ida, idb).tolist(), np.maximum(ida, idb).tolist()
-        seen: dict[tuple[int, int], float] = dict(zip(zip(lo, hi, strict=True),
-                                                     dist.tolist(), strict=True))
+        inside = (dist < reach).tolist()
+        seen: dict[tuple[int, int], float] = {
+            (a, b): dk for a, b, dk, ok in zip(lo, hi, dist.tolist(), inside, strict=True) if ok}
         contacts: list[Contact] = []
         ended: list[Encounter] = []
         near = 0
@@ -276,11 +283,12 @@ class SeparationMonitor:
             k = int(np.argmin(dist))
             smin, spair = float(dist[k]), (lo[k], hi[k])
         elif self.exact_min and P.shape[0] >= 2:
-            smin, rows = min_separation(P, 2.0 * reach)
+            smin, rows = min_separation(P, 2.0 * query)
             spair = None if rows is None else tuple(sorted((int(idv[rows[0]]),
                                                             int(idv[rows[1]]))))
         else:
             smin, spair = math.inf, None
+        self._last_min = smin
         if smin < self.min_distance:
             self.min_distance, self.min_time, self.min_pair = smin, time, spair
         return Sample(time, smin, spair, near, tuple(contacts), tuple(ended))

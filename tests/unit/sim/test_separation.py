@@ -118,7 +118,7 @@ def test_hovering_at_the_threshold_is_one_encounter_and_finish_closes_it() -> No
 @given(st.integers(0, 10**6), st.integers(2, 60), st.sampled_from([2, 3]))
 def test_monitor_agrees_with_a_brute_force_replay(seed, n, k) -> None:
     """Random walks: encounters (pair, closest time and distance, kind) match a brute-force
-    replay of the same enter/leave rule."""
+    replay of the same enter/leave rule, and every sample's minimum separation is exact."""
     rng = np.random.default_rng(seed)
     warn, coll, hyst = 1.5, 0.4, 0.1
     P = rng.uniform(0, 2.0 * n ** (1 / k), (n, k))
@@ -132,6 +132,7 @@ def test_monitor_agrees_with_a_brute_force_replay(seed, n, k) -> None:
         s = mon.update(t, P)
         got += s.ended
         D = np.linalg.norm(P[:, None] - P[None], axis=2)
+        assert s.min_distance == pytest.approx(D[np.triu_indices(n, 1)].min(), rel=1e-12)
         for i in range(n):
             for j in range(i + 1, n):
                 key, dij = (i + 1, j + 1), D[i, j]
