@@ -223,3 +223,16 @@ def test_takeoff_altitudes_contract() -> None:
     assert np.allclose(two_d, 5.0 + 0.5 * np.arange(6))
     with pytest.raises(FormationError, match="ids"):
         takeoff_altitudes(ref, 8.0, ids=[1, 2])
+
+
+def test_pose_control_with_noisy_fits_still_ends() -> None:
+    """The station fits noisy positions (5 cm): the loop still ends within a looser tolerance."""
+    ref = np.asarray(cage3d().reference)
+    target = PoseTarget.build(np.array([20.0, -5.0, 12.0]), 3.0, heading=2.5, pitch=0.3)
+    tol = PoseTolerance(centre=0.2, angle=math.radians(3.0), shape=0.03)
+    ctl = PoseController(ref, target, tau=3.0, max_speed=3.0, tolerance=tol)
+    P0 = (ref - ref.mean(axis=0)) * 2.0 + np.array([0.0, 0.0, 8.0])
+    k, cmd, P = fly(ctl, ref, P0, period=0.5, updates=300, noise=0.05, seed=4)
+    assert cmd.done
+    img = affine_image(ref, P)
+    assert np.linalg.norm(img.b - target.centre) < 0.3
