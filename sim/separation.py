@@ -25,7 +25,7 @@ from functools import cache
 import numpy as np
 
 BRUTE_FORCE_BELOW = 48  # vehicles; all-pairs (numpy) is cheaper than the grid below this
-PYTHON_BELOW = 16  # vehicles; plain Python all-pairs is cheaper than numpy up to this
+PYTHON_BELOW = 10  # vehicles; plain Python all-pairs is cheaper than numpy up to this
 
 
 @cache
@@ -81,17 +81,26 @@ def pairs_within(positions: np.ndarray, d: float, method: str = "auto"
 def _python_pairs(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
     """All pairs in plain Python: for a handful of vehicles numpy's per-call cost dominates."""
     rows = P.tolist()
+    n, k = len(rows), P.shape[1]
     d2 = d * d
     pairs, dist = [], []
-    for i, p in enumerate(rows):
-        for j in range(i + 1, len(rows)):
-            q = rows[j]
-            s = 0.0
-            for a, b in zip(p, q, strict=True):
-                s += (a - b) * (a - b)
-            if s < d2:
-                pairs.append((i, j))
-                dist.append(math.sqrt(s))
+    for i in range(n):
+        p = rows[i]
+        if k == 3:
+            x, y, z = p
+            for j in range(i + 1, n):
+                q = rows[j]
+                s = (x - q[0]) ** 2 + (y - q[1]) ** 2 + (z - q[2]) ** 2
+                if s < d2:
+                    pairs.append((i, j))
+                    dist.append(math.sqrt(s))
+        else:
+            for j in range(i + 1, n):
+                q = rows[j]
+                s = sum((a - b) * (a - b) for a, b in zip(p, q, strict=True))
+                if s < d2:
+                    pairs.append((i, j))
+                    dist.append(math.sqrt(s))
     return np.array(pairs, dtype=np.int64).reshape(-1, 2), np.array(dist, dtype=float)
 
 

@@ -11,8 +11,9 @@ Monitor (sim.separation.SeparationMonitor.update, warn 2 m, collision 0.5 m) at 
 vehicles spread like a formation (nearest neighbour ~3 m, a few pairs inside the warning
 distance), with the exact minimum separation on every sample and without it.
 
-Times are the best of several repeats (the machine may be shared; the best is the least
-disturbed), with the median beside it.
+Times are CPU seconds of this process (time.process_time: another process's load on a shared
+machine does not count, its cache and memory-bus contention still does), the best of several
+repeats with the median beside it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import time
 import timeit
 
 import numpy as np
@@ -29,7 +31,8 @@ from swarmctl.avoidance import Barrier, safe_velocity
 
 
 def _time(fn, number: int, repeat: int) -> tuple[float, float]:
-    runs = [t / number for t in timeit.repeat(fn, number=number, repeat=repeat)]
+    runs = [t / number for t in timeit.repeat(fn, number=number, repeat=repeat,
+                                              timer=time.process_time)]
     return min(runs), statistics.median(runs)
 
 
