@@ -6,6 +6,8 @@ designed by the formation engine.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -19,6 +21,7 @@ from swarmctl.formation.simulate import Variant, sample_times, simulate
 from tests.unit.formation.gen import complete_edges, config_of, random_points
 
 D_SAFE = 1.0
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def design(seed: int, n: int, m: int, spacing: float):
@@ -115,3 +118,41 @@ def test_crossing_acquisition_keeps_apart_and_still_converges(seed, m, spacing, 
     assert min_over(tr) >= D_SAFE * (1 - 1e-7)
     assert hook.interventions.sum() > 0 and hook.stalled.sum() == 0
     assert shape_error(ref, tr.final) < 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_issue_13_cage3d_pitch_offline(seed) -> None:
+    """The issue's run offline (cage3d, scale 3, altitude 8, scatter radius 3 around the shape,
+    pitch for 45 s): a flat take-off stays flat and the pitch sweeps agents through each
+    other; the generic take-off altitudes give a full-dimensional image and no near miss; the
+    filter keeps even the flat start >= D_s."""
+    from sim.separation import SeparationMonitor
+    from swarmctl.commands.simulate import load_scenario
+    from swarmctl.formation.shape import affine_image
+    from swarmctl.formation.takeoff import takeoff_altitudes
+
+    sc = load_scenario(ROOT / "configs" / "cage3d.yaml", "pitch")
+    ref = sc.reference
+    n = len(ref)
+    rng = np.random.default_rng(seed)
+    r, a = 3.0 * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
+    homes = 3.0 * (ref - ref.mean(axis=0))[:, :2] + np.column_stack([r * np.cos(a),
+                                                                     r * np.sin(a)])
+    times = sample_times(45.0, dt=0.02)
+
+    def fly(z, hook=None):
+        P0 = np.column_stack([homes, z])
+        tr = simulate(sc.A, P0, times, Variant(saturate=5.0, period=0.02, filter=hook))
+        mon = SeparationMonitor(warn_distance=1.0, collision_distance=0.5)
+        for t, P in zip(tr.times, tr.positions, strict=True):
+            mon.update(float(t), P)
+        mon.finish()
+        return affine_image(ref, tr.final), mon
+
+    flat = np.full(n, 8.0)
+    img, mon = fly(flat)
+    assert img.degenerate and mon.min_distance < D_SAFE and mon.near_misses + mon.collisions > 0
+    img, mon = fly(takeoff_altitudes(ref, 8.0, 3.0))
+    assert img.min_scale >= 1.5 and mon.near_misses == mon.collisions == 0
+    img, mon = fly(flat, SwarmFilter(Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=5.0)))
+    assert mon.min_distance >= D_SAFE * (1 - 1e-7)
