@@ -135,9 +135,12 @@ def test_issue_13_cage3d_pitch_offline(seed) -> None:
     ref = sc.reference
     n = len(ref)
     rng = np.random.default_rng(seed)
-    r, a = 3.0 * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
-    homes = 3.0 * (ref - ref.mean(axis=0))[:, :2] + np.column_stack([r * np.cos(a),
-                                                                     r * np.sin(a)])
+    homes: list[np.ndarray] = []  # the launcher's scatter: a disc around each spot, >= 1.2 m
+    while len(homes) < n:
+        r, a = 3.0 * np.sqrt(rng.random()), rng.uniform(0, 2 * np.pi)
+        p = 3.0 * (ref[len(homes)] - ref.mean(axis=0))[:2] + [r * np.cos(a), r * np.sin(a)]
+        if all(np.linalg.norm(p - q) >= 1.2 for q in homes):
+            homes.append(p)
     times = sample_times(45.0, dt=0.02)
 
     def fly(z, hook=None):
