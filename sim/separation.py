@@ -24,7 +24,7 @@ from functools import cache
 
 import numpy as np
 
-BRUTE_FORCE_BELOW = 48  # vehicles; all-pairs (numpy) is cheaper than the grid below this
+BRUTE_FORCE_BELOW = 80  # vehicles; all-pairs (numpy) is cheaper than the grid below this
 PYTHON_BELOW = 10  # vehicles; plain Python all-pairs is cheaper than numpy up to this
 
 
@@ -109,30 +109,33 @@ TABLE_CELLS_PER_VEHICLE = 64  # a dense cell table when the grid is this small, 
 
 def _grid_pairs(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
     n, k = P.shape
-    cell = np.floor(P / d).astype(np.int64)
-    cell -= cell.min(axis=0)
-    cell += 1  # room for the -1 offsets
+    cell = np.floor(P * (1.0 / d)).astype(np.int64)
+    cell -= cell.min(axis=0) - 1  # >= 1: room for the -1 offsets
     ext = cell.max(axis=0) + 2
     cells = float(np.prod(ext.astype(float)))
     if cells > 2.0**62:  # absurd spread for d: fall back
         return pairs_within(P, d, method="brute")
-    strides = np.ones(k, dtype=np.int64)
+    strides = [1] * k
     for a in range(k - 2, -1, -1):
-        strides[a] = strides[a + 1] * ext[a + 1]
-    key = cell @ strides
+        strides[a] = strides[a + 1] * int(ext[a + 1])
+    key = cell[:, k - 1].copy()
+    for a in range(k - 1):
+        key += cell[:, a] * strides[a]
+    itype = np.int32 if cells < 2.0**31 else np.int64  # smaller temporaries: faster
+    key = key.astype(itype)
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    own = np.arange(n)
+    Ps = np.take(P, order, axis=0)
     # candidates of sorted point p: the later points of its own cell's run, then the runs of
     # the forward neighbour cells (key offsets offs)
-    offs = _half_offsets(k) @ strides
+    offs = (_half_offsets(k) @ np.array(strides, dtype=np.int64)).astype(itype)
     targets = (skey[None, :] + offs[:, None]).ravel()
     if cells <= TABLE_CELLS_PER_VEHICLE * n + 4096:
         # dense table: cell key -> [first, last) of its run in the sorted order
         first = np.flatnonzero(np.concatenate([[True], skey[1:] != skey[:-1]]))
         last = np.append(first[1:], n)
-        run_lo = np.zeros(int(cells), dtype=np.int64)
-        run_hi = np.zeros(int(cells), dtype=np.int64)
+        run_lo = np.zeros(int(cells), dtype=np.int32)
+        run_hi = np.zeros(int(cells), dtype=np.int32)
         run_lo[skey[first]], run_hi[skey[first]] = first, last
         lo_n, hi_n = run_lo[targets], run_hi[targets]
         same_hi = run_hi[skey]
@@ -140,21 +143,19 @@ def _grid_pairs(P: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
         lo_n = np.searchsorted(skey, targets, side="left")
         hi_n = np.searchsorted(skey, targets, side="right")
         same_hi = np.searchsorted(skey, skey, side="right")
-    lo_all = np.concatenate([own + 1, lo_n])
-    hi_all = np.concatenate([same_hi, hi_n])
-    a_all = np.tile(own, offs.size + 1)
-    counts = np.maximum(hi_all - lo_all, 0)
-    total = int(counts.sum())
-    if total == 0:
+    lo_all = np.concatenate([np.arange(1, n + 1, dtype=lo_n.dtype), lo_n])
+    counts = np.concatenate([same_hi, hi_n]) - lo_all
+    groups = np.flatnonzero(counts > 0)  # most neighbour cells are empty
+    if groups.size == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
-    a_rep = np.repeat(a_all, counts)
-    base = np.repeat(lo_all - np.cumsum(counts) + counts, counts)
-    b_rep = base + np.arange(total)
-    ia, ib = order[a_rep], order[b_rep]
-    diff = P[ia] - P[ib]
+    c = counts[groups]
+    total = int(c.sum())
+    a_rep = np.repeat(groups % n, c)
+    b_rep = np.repeat(lo_all[groups] - np.cumsum(c) + c, c) + np.arange(total)
+    diff = np.take(Ps, a_rep, axis=0) - np.take(Ps, b_rep, axis=0)
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    keep = dist < d
-    ia, ib = ia[keep], ib[keep]
+    keep = np.flatnonzero(dist < d)
+    ia, ib = order[a_rep[keep]], order[b_rep[keep]]
     return np.stack([np.minimum(ia, ib), np.maximum(ia, ib)], axis=1), dist[keep]
 
 
