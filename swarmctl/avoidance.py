@@ -393,7 +393,8 @@ def safe_velocity(
     """Filter agent i's command u_nom (length m = 2 or 3, the formation's dimension).
 
     own      agent i's position (at least m coordinates; the first m are used)
-    others   positions of the other vehicles it senses (any number; far ones cost one distance)
+    others   finite positions of the other vehicles it senses, never agent i itself (any
+             number; far ones cost one squared distance each)
     shares   per-vehicle share of the pair constraint (default barrier.share)
     extra    further half-spaces a.u <= b in the same m coordinates (e.g.
              :func:`fence_constraints`), kept with the same priority as separation

@@ -30,8 +30,10 @@ Refused (:class:`PoseError`, with ``reason``): a target of the other handedness
 (det A_g / det A < 0: a reflection, reachable only through a flat image), a degenerate
 measured image (smallest singular value of A below ``min_scale``: flat, and no affine motion
 unflattens it), and an invalid target. Sampled use: the station recomputes the field from a
-fresh fit at >= 2 Hz and holds it in between; tau of several update periods (default 4 s at
-2 Hz) keeps the held loop well inside its stability limit (tau > update period / 2).
+fresh fit at >= 2 Hz and holds it in between. Held for a period dt, each update removes the
+fraction dt/tau of the remaining error, so the held loop is stable for tau > dt / 2; the age of
+the fit plus the activation margin act as a delay on top, so keep tau several times their sum
+(default 4 s against 0.5 s updates).
 """
 
 from __future__ import annotations
