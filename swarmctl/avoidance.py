@@ -149,6 +149,8 @@ class Filtered(NamedTuple):
 def _solve(G: list[list[float]], r: list[float]) -> list[float] | None:
     """G x = r for a tiny (<= 4) system by Gaussian elimination with pivoting; None if singular."""
     k = len(r)
+    if k == 1:
+        return [r[0] / G[0][0]] if abs(G[0][0]) >= 1e-12 else None
     M = [row[:] + [r[i]] for i, row in enumerate(G)]
     for c in range(k):
         p = max(range(c, k), key=lambda i: abs(M[i][c]))
