@@ -15,6 +15,7 @@ BENCHES = {
     "sim": "sim.bench",
     "swarm": "swarmctl.bench.swarm",
     "safety": "swarmctl.bench.safety",
+    "security": "swarmctl.bench.security",
 }
 
 
