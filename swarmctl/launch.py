@@ -124,12 +124,23 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+MAX_AGENTS = 255  # MAVLink system ids of the vehicles are 1..255 (agent i flies sysid i)
+
+
 def compute_design(formation_path: Path) -> Design:
-    """The design document of a formation file (docs/design-json.md), computed once per run."""
+    """The design document of a formation file (docs/design-json.md), computed once per run;
+    the formation's size is checked first (a design takes long for a big swarm)."""
     from swarmctl.config.formation import load_formation
     from swarmctl.formation.design import design_formation
 
-    return design_formation(load_formation(formation_path)).document
+    formation = load_formation(formation_path)
+    n = len(formation.reference)
+    if n > MAX_AGENTS:
+        raise LaunchError(
+            f"{formation_path}: reference: {n} agents, but vehicle i flies MAVLink system id i "
+            f"(1..{MAX_AGENTS}): at most {MAX_AGENTS} agents per swarm; split the formation "
+            "into several swarms (each its own name and bus)")
+    return design_formation(formation).document
 
 
 def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
@@ -192,13 +203,15 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
     config = load_swarm(config_path)
     mpath = Path(mission_path) if mission_path else config.mission
+    # every file is checked before the design (which takes long for a big swarm) and before
+    # anything is written
+    mission = load_mission(mpath) if mode is None and mpath is not None else None
     if design is None:
         design = compute_design(config.formation)
-    if mode is not None or mpath is None:
+    if mission is None:
         mission = default_mission(mode, duration, takeoff_timeout=60.0 + 1.0 * design.n)
         msource = f"--mode {mode}" if mode else "the default mission"
     else:
-        mission = load_mission(mpath)
         msource = str(mpath)
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
     check_mission(mission, book, msource)

@@ -311,7 +311,7 @@ def run(args: argparse.Namespace) -> int:
     from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
 
-    chosen = {len(load_formation(f).reference): Path(f) for f in args.formation}
+    chosen = {len(load_formation(f).reference): Path(f).resolve() for f in args.formation}
     for n in sizes:
         formation = bench_formation(n, base, chosen)
         t = time.monotonic()

@@ -48,7 +48,18 @@ def read_yaml(path: str | Path) -> Any:
     if not p.is_file():
         raise ConfigError(str(p), "", "file not found", "give the path of an existing YAML file")
     try:
-        return parse_yaml(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), f"byte {exc.start}", "not a text file (not UTF-8)",
+                          "give the YAML file, not a binary one") from None
+    except OSError as exc:
+        raise ConfigError(str(p), "", f"cannot read it ({exc.strerror})",
+                          "check the path and its permissions") from None
+    if "\x00" in text:
+        raise ConfigError(str(p), "", "not a text file (it holds NUL bytes)",
+                          "give the YAML file, not a binary one")
+    try:
+        return parse_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "?"

@@ -182,3 +182,28 @@ def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
         launch.agent_realtime("on", 100)
     with pytest.raises(launch.LaunchError, match="--realtime 'yes': expected auto, on or off"):
         launch.agent_realtime("yes", 8)
+
+
+def test_bad_files_are_refused_before_the_design_and_before_anything_is_written(
+        tmp_path, monkeypatch):
+    from swarmctl import launch
+    from swarmctl.config import ConfigError
+
+    def no_design(_path):
+        raise AssertionError("the design ran before the files were checked")
+
+    cfg = _config(tmp_path, "phases: [{action: takeoff}, {action: fly}]\n")
+    with monkeypatch.context() as m:
+        m.setattr(launch, "compute_design", no_design)
+        with pytest.raises(ConfigError, match=r"m\.yaml: phases\[1\]\.action"):
+            prepare(cfg, run_dir=tmp_path / "run")
+    (tmp_path / "bin.yaml").write_bytes(b"\x00\x01\xff\xfe garbage")
+    with pytest.raises(ConfigError, match=r"bin\.yaml: byte 2: not a text file"):
+        prepare(tmp_path / "bin.yaml", run_dir=tmp_path / "run")
+    ref = [[float(i % 20), float(i // 20)] for i in range(300)]
+    edges = [[i + 1, i + 2] for i in range(299)]
+    big = "name: big\ndimension: 2\nreference: " + json.dumps(ref) + "\nedges: " + \
+        json.dumps(edges) + "\nmodes: {spin: {kappa: {r: 1}}}\n"
+    with pytest.raises(LaunchError, match=r"reference: 300 agents.*at most 255 agents per swarm"):
+        prepare(_config(tmp_path, GOOD, formation=big), run_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
