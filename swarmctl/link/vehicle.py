@@ -12,6 +12,7 @@ sent is signed. Dropped frames are counted: ``transport.spoofed``, ``unsigned``,
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -28,6 +29,14 @@ ARDUPILOT_GUIDED = 4
 PX4_OFFBOARD = 6 << 16  # custom_mode = main << 16 | sub << 24, OFFBOARD main mode 6
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
 ON_GROUND = mav.MAV_LANDED_STATE_ON_GROUND
+IN_AIR = mav.MAV_LANDED_STATE_IN_AIR
+TAKING_OFF = mav.MAV_LANDED_STATE_TAKEOFF
+LANDING = mav.MAV_LANDED_STATE_LANDING
+# s a flight command (arm, take-off, land) is re-sent for, the telemetry deciding when it took
+# effect: on a lossy link a fixed number of tries gives up while the vehicle is fine
+COMMAND_DEADLINE = 30.0
+# refusals worth another try: the vehicle may not be ready yet
+_RETRYABLE = (mav.MAV_RESULT_TEMPORARILY_REJECTED, mav.MAV_RESULT_FAILED)
 
 
 def _one_frame(data: bytes) -> bool:
@@ -272,37 +281,55 @@ class Vehicle:
         return time.monotonic() - self.last_heartbeat if self.heartbeats else float("inf")
 
     def command(self, command: int, *params: float, timeout: float | None = None,
-                during: Callable[[], None] | None = None) -> None:
-        """COMMAND_LONG with retries (``timeout`` s each); LinkError unless it is ACKed ACCEPTED."""
+                during: Callable[[], None] | None = None,
+                done: Callable[[], bool] | None = None, deadline: float | None = None) -> None:
+        """COMMAND_LONG, re-sent every ``timeout`` s until it is ACKed ACCEPTED; LinkError if it
+        is refused or nothing answers. Without ``done``: ``command_retries`` attempts. With
+        ``done`` (what the vehicle's telemetry shows once the command took effect): the
+        telemetry is the truth — attempts go on until ``deadline`` s (on a lossy link ACKs get
+        lost), and a refusal or a lost ACK after which ``done()`` holds is success (a take-off
+        re-sent after a lost ACK is refused "already flying")."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         timeout = self.config.command_timeout if timeout is None else timeout
         name = _command_name(command)
-        for attempt in range(self.config.command_retries):
-            self.acks.pop(command, None)  # so only an ACK to this attempt counts
-            self._send(self.mav.command_long_encode(
-                self.config.sysid, self.config.compid, command, attempt, *p))
-
-            def answered() -> bool:
-                ack = self.acks.get(command)
-                return ack is not None and ack[0] != mav.MAV_RESULT_IN_PROGRESS
-
-            try:
-                self.wait_until(answered, timeout,
-                                f"COMMAND_ACK of {name}", during=during)
-            except LinkError:
-                continue
-            result = self.acks[command][0]
-            if result == mav.MAV_RESULT_ACCEPTED:
+        attempts = self.config.command_retries
+        end = time.monotonic() + (deadline if deadline is not None else math.inf)
+        attempt = 0
+        while done is not None and time.monotonic() < end or done is None and attempt < attempts:
+            if done is not None and done():
                 return
-            raise LinkError(
-                f"vehicle {self.config.sysid}: {name} refused with {_result_name(result)}"
-                + (f" ({self.statustexts[-1]})" if self.statustexts else "")
-            )
+            result = self._attempt(command, p, attempt, timeout, name, during, done)
+            attempt += 1
+            if result == mav.MAV_RESULT_ACCEPTED or (done is not None and done()):
+                return
+            if result is not None and (done is None or result not in _RETRYABLE):
+                raise LinkError(
+                    f"vehicle {self.config.sysid}: {name} refused with {_result_name(result)}"
+                    + (f" ({self.statustexts[-1]})" if self.statustexts else ""))
         raise LinkError(
             f"vehicle {self.config.sysid} at {self.config.url}: no COMMAND_ACK for {name} after "
-            f"{self.config.command_retries} tries of {timeout:g} s; is the link up (or the "
-            "host overloaded: raise vehicle.command_timeout)?"
-        )
+            f"{attempt} tries of {timeout:g} s; is the link up (or the host overloaded: raise "
+            "vehicle.command_timeout)?")
+
+    def _attempt(self, command: int, p: list[float], attempt: int, timeout: float, name: str,
+                 during: Callable[[], None] | None,
+                 done: Callable[[], bool] | None) -> int | None:
+        """Send once and wait for its ACK (or for ``done``); the result, or None (no ACK)."""
+        self.acks.pop(command, None)  # so only an ACK to this attempt counts
+        self._send(self.mav.command_long_encode(
+            self.config.sysid, self.config.compid, command, min(attempt, 255), *p))
+
+        def answered() -> bool:
+            ack = self.acks.get(command)
+            return (ack is not None and ack[0] != mav.MAV_RESULT_IN_PROGRESS) or (
+                done is not None and done())
+
+        try:
+            self.wait_until(answered, timeout, f"COMMAND_ACK of {name}", during=during)
+        except LinkError:
+            return None
+        ack = self.acks.get(command)
+        return None if ack is None else ack[0]
 
     # ------------------------------------------------------------------ flight
     def set_message_interval(self, msgid: int, rate_hz: float) -> bool:
@@ -342,20 +369,20 @@ class Vehicle:
             return (self.custom_mode >> 16) & 0xFF == 6
         return self.custom_mode == ARDUPILOT_GUIDED
 
-    def set_offboard(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
+    def set_offboard(self, timeout: float = 5.0, during: Callable[[], None] | None = None,
+                     deadline: float = COMMAND_DEADLINE) -> None:
         """GUIDED (ArduPilot) or OFFBOARD (PX4: setpoints must already stream, see ``during``)."""
-        if self.config.flavour == "px4":
-            self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
-                         during=during)
-        else:
-            self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                         ARDUPILOT_GUIDED, during=during)
+        mode = (6, 0) if self.config.flavour == "px4" else (ARDUPILOT_GUIDED,)
+        self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *mode,
+                     during=during, done=self.in_offboard_mode, deadline=deadline)
         name = "OFFBOARD" if self.config.flavour == "px4" else "GUIDED"
         self.wait_until(self.in_offboard_mode, timeout, f"the heartbeat to report {name}",
                         during=during)
 
-    def arm(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
-        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, during=during)
+    def arm(self, timeout: float = 5.0, during: Callable[[], None] | None = None,
+            deadline: float = COMMAND_DEADLINE) -> None:
+        self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, during=during,
+                     done=lambda: self.armed, deadline=deadline)
         self.wait_until(lambda: self.armed, timeout, "the heartbeat to report armed", during=during)
 
     def disarm(self, timeout: float = 5.0, during: Callable[[], None] | None = None) -> None:
@@ -364,13 +391,20 @@ class Vehicle:
         self.wait_until(lambda: not self.armed, timeout, "the heartbeat to report disarmed",
                         during=during)
 
-    def takeoff(self, relative_altitude: float, during: Callable[[], None] | None = None) -> None:
-        """ArduPilot NAV_TAKEOFF: p7 = altitude relative to home (needs GUIDED and armed)."""
+    def takeoff(self, relative_altitude: float, during: Callable[[], None] | None = None,
+                deadline: float = COMMAND_DEADLINE) -> None:
+        """ArduPilot NAV_TAKEOFF: p7 = altitude relative to home (needs GUIDED and armed); done
+        once the vehicle reports itself taking off or in the air."""
         self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, relative_altitude,
-                     during=during)
+                     during=during, deadline=deadline,
+                     done=lambda: self.landed_state in (TAKING_OFF, IN_AIR))
 
-    def land(self, during: Callable[[], None] | None = None) -> None:
-        self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), 0, 0, 0, during=during)
+    def land(self, during: Callable[[], None] | None = None,
+             deadline: float = COMMAND_DEADLINE) -> None:
+        """NAV_LAND; done once the vehicle reports itself landing or on the ground."""
+        self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), 0, 0, 0, during=during,
+                     deadline=deadline, done=lambda: self.landed_state == LANDING
+                     or self.on_ground())
 
     def on_ground(self) -> bool:
         return self.landed_state == ON_GROUND or (self.heartbeats > 0 and not self.armed)

@@ -23,11 +23,13 @@ class FakeVehicle:
     def __init__(self, client_port: int, sysid: int = 1, flavour: str = "ardupilot",
                  home=(0.0, 0.0, 0.0), refuse: frozenset[int] = frozenset(),
                  silent: bool = False, rate: float = 50.0,
-                 mute: frozenset[int] = frozenset(), key: bytes | None = None) -> None:
+                 mute: frozenset[int] = frozenset(), key: bytes | None = None,
+                 lose_acks: frozenset[int] = frozenset()) -> None:
         self.sysid = sysid
         self.flavour = flavour
         self.refuse = refuse
         self.mute = mute  # commands never ACKed
+        self.lose_acks = lose_acks  # commands carried out, but their ACK is lost
         self.silent = silent
         self.rate = rate
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -90,7 +92,8 @@ class FakeVehicle:
                 self._telemetry()
 
     def _ack(self, command: int, result: int) -> None:
-        self.send(self.mav.command_ack_encode(command, result))
+        if command not in self.lose_acks:
+            self.send(self.mav.command_ack_encode(command, result))
 
     def _handle(self, msg) -> None:
         t = msg.get_type()

@@ -144,10 +144,28 @@ def test_unanswered_command_is_retried_then_fails() -> None:
         v = _vehicle(port, command_timeout=0.2)
         try:
             v.wait_heartbeat()
+            with pytest.raises(LinkError, match=r"no COMMAND_ACK for MAV_CMD_DO_SET_MODE after \d+ "
+                                                "tries of 0.2 s"):
+                v.set_offboard(deadline=1.0)  # re-sent until the deadline
+            assert 3 <= fake.commands.count(mav.MAV_CMD_DO_SET_MODE) <= 6
             with pytest.raises(LinkError, match="no COMMAND_ACK for MAV_CMD_DO_SET_MODE after 3 "
                                                 "tries of 0.2 s"):
-                v.set_offboard()
-            assert fake.commands.count(mav.MAV_CMD_DO_SET_MODE) == 3
+                v.command(mav.MAV_CMD_DO_SET_MODE, 1, 4)  # no telemetry test: a fixed count
+        finally:
+            v.close()
+
+
+def test_a_lost_ack_is_no_failure_when_the_telemetry_shows_it_took_effect() -> None:
+    port = free_udp_port()
+    lost = frozenset({mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM})
+    with FakeVehicle(port, lose_acks=lost) as fake:
+        v = _vehicle(port, command_timeout=0.2)
+        try:
+            v.wait_heartbeat()
+            v.set_offboard()
+            v.arm()
+            assert v.armed and v.in_offboard_mode()
+            assert fake.commands.count(mav.MAV_CMD_COMPONENT_ARM_DISARM) <= 3
         finally:
             v.close()
 
