@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "land": ("swarmctl.commands.land", "land every vehicle of the running swarm"),
     "plot": ("swarmctl.commands.plot", "regenerate the plots of a run directory"),
     "bench": ("swarmctl.commands.bench", "benchmarks: design, simulate, sim, swarm, all"),
+    "soak": ("swarmctl.commands.soak", "rounds of a real swarm with one random fault each"),
     "certs": ("swarmctl.commands.certs", "TLS certificates of the swarm: CA, per identity/host"),
 }
 

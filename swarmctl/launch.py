@@ -37,6 +37,9 @@ from swarmctl.threads import realtime, realtime_refusal
 PY = sys.executable
 
 
+AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
+
+
 class LaunchError(SwarmctlError):
     """The swarm could not be prepared or started (names the file, process or agent)."""
 
@@ -391,6 +394,7 @@ class Launch:
     crashes: list[str] = field(default_factory=list)
     stop_reason: str = ""
     scheduling: dict[str, str] = field(default_factory=lambda: {"all": "ordinary (nice levels)"})
+    restarts: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.sup = Supervisor(self.plan.layout.logs)
@@ -607,9 +611,11 @@ class Launch:
                 if e.name == "sim":
                     self.stop_reason = f"emulator crashed ({e.describe()})"
                     return "sim-crash"
-                if e.name.startswith("agent-") and e.code != 0 and not held:
-                    held = True
-                    self._hold_after_crash(client, e)
+                if e.name.startswith("agent-") and e.code != 0:
+                    if not held:
+                        held = True
+                        self._hold_after_crash(client, e)
+                    self._restart_agent(e)
             if time.monotonic() - last_print > (0.5 if not ready else 2.0):
                 last_print = time.monotonic()
                 s = client.ping()
@@ -632,6 +638,7 @@ class Launch:
         (it does not resume the mission) until the launcher's LAND."""
         self.plan.layout.gcs_ready.unlink(missing_ok=True)
         self.sup.restart("gcs")
+        write_run_json(self.plan, {"pids": self.sup.pids()})
         try:
             self._wait_file(self.plan.layout.gcs_ready, "the restarted ground station", 30.0)
         except LaunchError as exc:
@@ -667,6 +674,19 @@ class Launch:
             return "aborted"
         self.stop_reason = "mission complete"
         return "completed"
+
+    def _restart_agent(self, e: Exit) -> None:
+        """A crashed agent leaves its vehicle hovering with nobody to fly it: start it again
+        (it takes over the flying vehicle, holds with the swarm, and lands with it), at most
+        AGENT_RESTARTS times (an agent that keeps crashing has a reason to)."""
+        count = self.restarts.get(e.name, 0)
+        if count >= AGENT_RESTARTS:
+            self.say(f"launcher: {e.name} crashed again; not restarting it ({count} restarts)")
+            return
+        self.restarts[e.name] = count + 1
+        self.sup.restart(e.name)
+        write_run_json(self.plan, {"pids": self.sup.pids(), "restarts": self.restarts})
+        self.say(f"launcher: restarted {e.name} to take over its vehicle")
 
     def _hold_after_crash(self, client, e: Exit) -> None:
         """Safe hold after an agent crash, unless the GCS already acted on the loss itself

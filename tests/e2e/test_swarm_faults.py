@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import psutil
 import pytest
 
@@ -108,3 +109,53 @@ def test_agents_land_on_their_own_without_a_ground_station(tmp_path):
     assert code == 1 and info["outcome"] == "aborted", info  # truthful: not "completed"
     # the GCS, back, sees agents that landed on their own (or whose processes ended after it)
     assert {e["agent"] for e in read_events(run_dir, "lost")} == set(range(1, 9))
+
+
+def _control(run_dir, line: str) -> dict:
+    """One command on the emulator's control channel (kill/revive SYSID)."""
+    import socket
+
+    ready = json.loads(RunLayout(run_dir).sim_ready.read_text())
+    host, port = ready["control"].split(":")[1:]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(5.0)
+        s.sendto(line.encode(), (host, int(port)))
+        return json.loads(s.recv(4096))
+
+
+def test_one_vehicle_link_lost_for_15_s_its_neighbours_hold_and_nothing_runs_away(tmp_path):
+    from swarmctl.runrecord import read_csv
+
+    victim = 3
+    with launched_swarm(tmp_path) as (proc, run_dir):
+        assert _control(run_dir, f"kill {victim}")["ok"]
+        t_kill = time.time()
+        time.sleep(15.0)
+        assert _control(run_dir, f"revive {victim}")["ok"]
+        t_revive = time.time()
+        time.sleep(6.0)
+    lay = RunLayout(run_dir)
+    settings = json.loads(lay.agent_settings(victim).read_text())
+    stale_after = settings["stale_after"]
+    for j in settings["row"]["neighbours"]:  # they stop flying around a ghost
+        rows = read_csv(lay.agents / f"agent-{j}.csv")
+        held = rows["t"][(rows["hold"] == 1) & (rows["t"] > t_kill)]
+        assert held.size and held[0] - t_kill <= stale_after + 0.5, (j, held[:1])
+    [lost] = [e for e in read_events(run_dir, "lost") if e["agent"] == victim]
+    assert "vehicle link" in lost["reason"]
+    aborts = [e for e in read_events(run_dir, "phase") if e.get("abort")]
+    assert aborts and str(victim) in aborts[0]["reason"]  # the mission's on_agent_lost (hold)
+    # ground truth: no pair closer than 1 m while airborne, nobody racing after the revive
+    from tests.e2e.test_swarm_flight import _truth
+
+    tr = _truth(run_dir)
+    P, V, t = tr.positions, tr.velocities, tr.times
+    flying = P[:, :, 2] > 0.5
+    for k in range(0, len(t), 5):
+        pts = P[k][flying[k]]
+        if len(pts) > 1:
+            d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+            assert d[np.triu_indices(len(pts), 1)].min() >= 1.0, t[k]
+    after = (t > t_revive) & (t < t_revive + 5)
+    assert np.linalg.norm(V[after], axis=2).max() < 1.5  # held: not flying off at 3 m/s
+    assert _all_landed_and_disarmed(run_dir)
