@@ -288,11 +288,13 @@ class AgentRuntime:
         decisions, so every agent's pose is sampled on the same tick (consistent shape error)."""
         v = self.vehicle
         p = v.position
-        # no telemetry for stale_after: publishing the frozen position with a fresh stamp would
-        # make the neighbours fly around a ghost; silent, this agent is a stale neighbour to
-        # them, and they hold
-        if p is None or t - v.position_time > self.s.stale_after:
+        if p is None:
             return
+        # a frozen position with a fresh stamp would make the neighbours fly around a ghost:
+        # once the telemetry is late, the state carries the telemetry's own time, so the
+        # neighbours see it go stale when the position does, and hold
+        if t - v.position_time > self.s.stale_after / 2:
+            t = v.position_time
         self.seq += 1
         payload = encode_state(AgentState(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags))
         self.state_pub.put(payload)
