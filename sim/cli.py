@@ -44,6 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="YAML or JSON file with per-vehicle settings")
     parser.add_argument("--run-dir", help="where truth.csv, setpoints.csv, events.csv, "
                         "sim-ready.json (and tlogs) go (default runs/<UTC time>-sim)")
+    parser.add_argument("--state-dir", help="where each vehicle keeps its parameters between "
+                        "runs (default <run-dir>/sim-state)")
     parser.add_argument("--base-port", type=int, help="vehicle i sends to its client at "
                         "BASE+i (default 14540)")
     parser.add_argument("--gcs-port", type=int, help="every vehicle also sends to a GCS here "
@@ -95,7 +97,7 @@ def build_config(args: argparse.Namespace):
         "gcs_port": args.gcs_port, "local_base": args.local_base,
         "gcs_local_base": args.gcs_local_base, "control_port": args.control_port,
         "spacing": args.spacing, "tick_rate": args.tick_rate, "truth_rate": args.truth_rate,
-        "tlog": args.tlog, "faults": faults or None,
+        "tlog": args.tlog, "faults": faults or None, "state_dir": args.state_dir,
         "rates": dict(args.rate) if args.rate else None, "die": args.die,
         "origin": dict(zip(("lat", "lon", "alt"), args.origin, strict=True)) if args.origin
         else None,

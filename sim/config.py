@@ -16,7 +16,10 @@ Schema (every key optional; unknown keys are errors so that typos never pass sil
   tlog: false          write vehicle-<sysid>.tlog in the run directory
   faults: {...}        defaults for every vehicle (same keys as a vehicle's faults)
   rates: {MESSAGE_NAME: Hz}  defaults for every vehicle's offboard link
-  params: {NAME: value}      autopilot parameter overrides for every vehicle
+  params: {NAME: value}      autopilot parameter defaults for every vehicle (names and types of
+                             the flavour's table, sim/params.py; values a vehicle saved win)
+  state_dir: path            where vehicles keep their parameters between runs
+                             (default <run-dir>/sim-state)
 
 A vehicle entry:
   sysid: 1..255 (default: position in the list + 1)
@@ -81,11 +84,12 @@ class SimConfig:
     tlog: bool = False
     params: dict[str, float] = field(default_factory=dict)
     source: str = "<command line>"
+    state_dir: str | None = None
 
 
 TOP_KEYS = {"flavour", "origin", "vehicles", "spacing", "base_port", "gcs_port", "local_base",
             "gcs_local_base", "control_port", "tick_rate", "truth_rate", "tlog", "faults", "rates",
-            "params"}
+            "params", "state_dir"}
 VEHICLE_KEYS = {"sysid", "home", "yaw", "ports", "faults", "rates"}
 FAULT_KEYS = set(Faults.__dataclass_fields__)
 PORT_KEYS = {"client", "gcs", "local", "gcs_local"}
@@ -320,18 +324,46 @@ def build(data: dict, overrides: dict[str, Any] | None = None,
         rates = {**default_rates, **_rates(w, entry.get("rates"), f"{path}.rates")}
         vehicles.append(VehicleConfig(sysid, home, yaw, ports, faults, rates))
 
-    params = data.get("params", {}) or {}
-    w.keys(params, set(map(str, params)) if isinstance(params, dict) else set(), "params")
-    params = {str(k): w.number(v, f"params.{k}") for k, v in params.items()}
+    params = _params(w, data.get("params", {}) or {}, flavour)
+    state_dir = overrides.get("state_dir", data.get("state_dir"))
+    if state_dir is not None and not isinstance(state_dir, str):
+        raise w.fail("state_dir", f"expected a directory path, got {state_dir!r}",
+                     "give a path, e.g. state_dir: runs/state")
     cfg = SimConfig(
         flavour=flavour, origin=origin, vehicles=tuple(vehicles),
         control_port=w.port(top["control_port"], "control_port"),
         tick_rate=w.number(top["tick_rate"], "tick_rate", 10, 1000),
         truth_rate=w.number(top["truth_rate"], "truth_rate", 0, 1000),
-        tlog=bool(top["tlog"]), params=params, source=source,
+        tlog=bool(top["tlog"]), params=params, source=source, state_dir=state_dir,
     )
     check_ports(cfg)
     return cfg
+
+
+def _params(w: _Where, data: Any, flavour: str) -> dict[str, float]:
+    """Parameter defaults: names of the flavour's table, values of the parameter's type."""
+    from sim import params as P
+
+    specs = P.table(flavour)
+    if not isinstance(data, dict):
+        raise w.fail("params", f"expected a mapping of NAME: value, got {type(data).__name__}",
+                     "write params: {GUID_TIMEOUT: 3}")
+    out = {}
+    for name, value in data.items():
+        path = f"params.{name}"
+        spec = specs.get(str(name))
+        if spec is None:
+            close = [n for n in specs if n.split("_")[0] == str(name).split("_")[0]]
+            raise w.fail(path, f"not a parameter of the {flavour} flavour",
+                         f"use one of {close or sorted(specs)}")
+        if spec.read_only:
+            raise w.fail(path, "is set by the emulator (read-only)", "remove it")
+        number = w.number(value, path, integer=spec.type != P.REAL32)
+        checked = P.check_set("ardupilot", spec, float(number), spec.type)
+        if isinstance(checked, str):
+            raise w.fail(path, checked, "give a value of the parameter's type")
+        out[str(name)] = checked
+    return out
 
 
 def check_ports(cfg: SimConfig) -> None:
@@ -367,6 +399,7 @@ def to_dict(cfg: SimConfig) -> dict:
         "origin": {"lat": cfg.origin.lat, "lon": cfg.origin.lon, "alt": cfg.origin.alt},
         "control_port": cfg.control_port, "tick_rate": cfg.tick_rate,
         "truth_rate": cfg.truth_rate, "tlog": cfg.tlog, "params": dict(cfg.params),
+        "state_dir": cfg.state_dir,
         "vehicles": [{
             "sysid": v.sysid,
             "home": dict(zip(("east", "north", "up"), v.home, strict=True)),

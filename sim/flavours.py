@@ -2,7 +2,8 @@
 
 ArduPilot Copter custom_mode is the mode number. PX4 packs
   custom_mode = main_mode << 16 | sub_mode << 24.
-Every mode maps to one emulator behaviour: hold, guided (offboard setpoints), takeoff, land, rtl.
+Every mode maps to one emulator behaviour: hold, guided (offboard setpoints), takeoff, land, rtl,
+auto (runs the stored mission, sim/mission.py), manual (no pilot: holds).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ MAV_TYPE_QUADROTOR = 2
 class Mode:
     name: str
     custom_mode: int
-    behaviour: str  # hold | guided | takeoff | land | rtl | manual
+    behaviour: str  # hold | guided | takeoff | land | rtl | auto | manual
     armable: bool
 
 
@@ -57,7 +58,7 @@ ARDUPILOT = Flavour(
     modes=(
         Mode("STABILIZE", 0, "manual", True),
         Mode("ALT_HOLD", 2, "manual", True),
-        Mode("AUTO", 3, "hold", False),
+        Mode("AUTO", 3, "auto", False),
         Mode("GUIDED", 4, "guided", True),
         Mode("LOITER", 5, "hold", True),
         Mode("RTL", 6, "rtl", False),
@@ -83,7 +84,7 @@ PX4 = Flavour(
         Mode("AUTO.READY", px4_mode(4, 1), "hold", True),
         Mode("AUTO.TAKEOFF", px4_mode(4, 2), "takeoff", True),
         Mode("AUTO.LOITER", px4_mode(4, 3), "hold", True),
-        Mode("AUTO.MISSION", px4_mode(4, 4), "hold", True),
+        Mode("AUTO.MISSION", px4_mode(4, 4), "auto", True),
         Mode("AUTO.RTL", px4_mode(4, 5), "rtl", False),
         Mode("AUTO.LAND", px4_mode(4, 6), "land", False),
         Mode("OFFBOARD", px4_mode(6), "guided", True),

@@ -2,9 +2,21 @@
 
 Like PX4 SITL, the vehicle binds a local port and sends to the client's port, so a client listens
 with `udpin:127.0.0.1:<client port>` (pymavlink/MAVProxy) or `udpin://127.0.0.1:<port>` (MAVSDK)
-and replies to whatever address the datagrams came from. A valid MAVLink frame arriving from
-another address also adds that address as a peer, so `udpout:127.0.0.1:<vehicle port>` works too.
-Faults (loss, latency, jitter) are applied here, in each direction.
+and replies to whatever address the datagrams came from. A frame the vehicle accepts from another
+address also adds that address as a peer (up to MAX_PEERS), so `udpout:127.0.0.1:<vehicle port>`
+works too. Faults (loss, latency, jitter) are applied here, in each direction.
+
+Receiving is budgeted per tick, so that a flood on one socket costs only that socket:
+  read      at most READ_BUDGET datagrams per socket per tick (the rest wait in the kernel
+            buffer, which drops what does not fit; the kernel's count is read at `stats`);
+  shape     a datagram must be whole MAVLink frames end to end (what every MAVLink-over-UDP
+            sender writes), checked from the headers alone, before anything is parsed;
+  parse     at most SOURCE_BUDGET frames per tick from each sending address are parsed and
+            handed on (an address's first datagram of a tick always is); a flooding address's
+            surplus is dropped unparsed and counted, while the frames of other clients on the
+            same socket are still read and acted on.
+A socket that used its read budget leaves the selector until the next tick (the caller calls
+new_tick()), so a flood never turns the event loop into a busy loop.
 """
 
 from __future__ import annotations
@@ -22,6 +34,9 @@ from sim.config import Faults
 from sim.errors import SimError
 
 MAX_PEERS = 4
+READ_BUDGET = 128    # datagrams per socket per tick (12 800/s at 100 Hz)
+SOURCE_BUDGET = 16   # frames per sending address per tick (1 600/s at 100 Hz)
+STX_V1, STX_V2 = 0xFE, 0xFD
 
 
 class DelayQueue:
@@ -43,6 +58,38 @@ class DelayQueue:
     def next_due(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+class Source:
+    """Where a message came from: the endpoint, the sender's address and its MAVLink version
+    (replies go back to that address in that version)."""
+
+    __slots__ = ("ep", "addr", "v1")
+
+    def __init__(self, ep: Endpoint | None, addr, v1: bool) -> None:
+        self.ep, self.addr, self.v1 = ep, addr, v1
+
+
+def whole_frames(data: bytes) -> int:
+    """The number of MAVLink frames a datagram holds end to end, 0 if it is not that shape."""
+    at, n, frames = 0, len(data), 0
+    while at < n:
+        stx = data[at]
+        if stx == STX_V2:
+            if at + 3 > n:
+                return 0
+            at += 12 + data[at + 1] + (13 if data[at + 2] & 1 else 0)
+        elif stx == STX_V1:
+            if at + 2 > n:
+                return 0
+            at += 8 + data[at + 1]
+        else:
+            return 0
+        frames += 1
+    return frames if at == n else 0
+
 
 class Endpoint:
     """The socket of one vehicle on one link (offboard or GCS)."""
@@ -60,7 +107,13 @@ class Endpoint:
         self.faulty = bool(faults.loss_in or faults.loss_out or faults.latency or faults.jitter)
         self.alive = True
         self.sent = 0
-        self.received = 0
+        self.received = 0          # frames parsed and handed on
+        self.datagrams = 0         # datagrams read from the socket
+        self.malformed = 0         # datagrams that were not whole frames (or failed the CRC)
+        self.over_budget = 0       # frames dropped unparsed: their sender was over its budget
+        self.throttled_ticks = 0   # ticks in which the socket used its whole read budget
+        self.budget = READ_BUDGET
+        self.per_source: dict = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # no SO_REUSEADDR: a port that anyone (even a pymavlink udpin socket) holds is a collision
         try:
@@ -78,10 +131,15 @@ class Endpoint:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.local_port = self.sock.getsockname()[1]
-        self.parser = mav.MAVLink(None)
-        self.parser.robust_parsing = True
+        self.parser = self._new_parser()
         self.sendto = self.sock.sendto
         self._update_fast()
+
+    @staticmethod
+    def _new_parser():
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        return parser
 
     def _update_fast(self) -> None:
         """The fast path (one sendto, nothing else) holds when no fault, log or extra peer."""
@@ -91,8 +149,18 @@ class Endpoint:
         self.alive = alive
         self._update_fast()
 
+    def add_peer(self, addr) -> None:
+        """An address that sent an accepted frame gets the link's traffic too."""
+        if addr in self.peers:
+            return
+        if len(self.peers) >= MAX_PEERS:
+            self.peers.pop(1)
+        self.peers.append(addr)
+        self._update_fast()
+
     # -- sending ---------------------------------------------------------------------------
-    def send(self, frame: bytes) -> None:
+    def send(self, frame: bytes, to=None) -> None:
+        """A frame to every peer, or only to the address `to`."""
         if not self.alive:
             return
         if self.tlog is not None:
@@ -103,12 +171,12 @@ class Endpoint:
                 return
             delay = f.latency + (self.rng.random() * f.jitter if f.jitter else 0.0)
             if delay > 0:
-                self.delays.push(time.monotonic() + delay, self._send_now, frame)
+                self.delays.push(time.monotonic() + delay, self._send_now, frame, to)
                 return
-        self._send_now(frame)
+        self._send_now(frame, to)
 
-    def _send_now(self, frame: bytes) -> None:
-        for peer in self.peers:
+    def _send_now(self, frame: bytes, to=None) -> None:
+        for peer in (self.peers if to is None else (to,)):
             try:
                 self.sock.sendto(frame, peer)
                 self.sent += 1
@@ -117,21 +185,43 @@ class Endpoint:
                 pass
 
     # -- receiving -------------------------------------------------------------------------
-    def receive(self, handle) -> None:
-        """Read every waiting datagram; hand each decoded message to handle(msg, endpoint)."""
-        while True:
+    def new_tick(self) -> None:
+        """Start the next tick's budgets."""
+        if self.budget <= 0:
+            self.throttled_ticks += 1
+        self.budget = READ_BUDGET
+        if self.per_source:
+            self.per_source = {}
+
+    def receive(self, handle) -> bool:
+        """Read waiting datagrams within this tick's budget; hand each decoded message to
+        handle(msg, Source). False when the read budget is used up (the caller stops polling
+        this socket until new_tick())."""
+        recvfrom = self.sock.recvfrom
+        while self.budget > 0:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return
+                return True
             except ConnectionRefusedError:
                 continue  # an ICMP for an earlier send surfaces here on UDP: keep reading
             except OSError:
-                return
+                return True
+            self.budget -= 1
+            self.datagrams += 1
             if not self.alive:
                 continue
-            f = self.faults
+            frames = whole_frames(data)
+            if not frames:
+                self.malformed += 1
+                continue
+            used = self.per_source.get(addr, 0)
+            if used and used + frames > SOURCE_BUDGET:
+                self.over_budget += frames
+                continue
+            self.per_source[addr] = used + frames
             if self.faulty:
+                f = self.faults
                 if f.loss_in and self.rng.random() < f.loss_in:
                     continue
                 delay = f.latency + (self.rng.random() * f.jitter if f.jitter else 0.0)
@@ -139,6 +229,7 @@ class Endpoint:
                     self.delays.push(time.monotonic() + delay, self._deliver, data, addr, handle)
                     continue
             self._deliver(data, addr, handle)
+        return False
 
     def _deliver(self, data: bytes, addr, handle) -> None:
         if not self.alive:
@@ -150,23 +241,43 @@ class Endpoint:
         parser.expected_length = mav.HEADER_LEN_V1 + 2
         parser.have_prefix_error = False
         try:
-            msgs = self.parser.parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except Exception:  # garbage never crashes a vehicle; the parser resynchronises
-            self.parser = mav.MAVLink(None)
-            self.parser.robust_parsing = True
+            self.parser = self._new_parser()
+            self.malformed += 1
             return
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                continue
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if not good:
+            self.malformed += 1
+            return
+        for msg in good:
             self.received += 1
-            if addr not in self.peers:
-                if len(self.peers) >= MAX_PEERS:
-                    self.peers.pop(1)
-                self.peers.append(addr)
-                self._update_fast()
+            buf = msg.get_msgbuf()
             if self.tlog is not None:
-                self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
-            handle(msg, self)
+                self.tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + buf)
+            handle(msg, Source(self, addr, buf[0] == STX_V1))
+
+    def counters(self) -> dict[str, int]:
+        return {"datagrams": self.datagrams, "frames": self.received,
+                "malformed": self.malformed, "over_budget": self.over_budget,
+                "throttled_ticks": self.throttled_ticks}
 
     def close(self) -> None:
         self.sock.close()
+
+
+def kernel_drops() -> dict[int, int]:
+    """Datagrams the kernel dropped per local UDP port on 127.0.0.1 (receive buffer full), from
+    /proc/net/udp; empty where that file does not exist."""
+    drops: dict[int, int] = {}
+    try:
+        with open("/proc/net/udp") as f:
+            next(f)
+            for line in f:
+                cols = line.split()
+                host, port = cols[1].split(":")
+                if host == "0100007F":
+                    drops[int(port, 16)] = int(cols[-1])
+    except (OSError, ValueError, IndexError, StopIteration):
+        return {}
+    return drops

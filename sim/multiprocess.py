@@ -37,7 +37,10 @@ class Supervisor:
     def start(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         resolved = self.run_dir / "sim-config.json"
-        resolved.write_text(json.dumps(to_dict(self.cfg), indent=1))
+        layout = to_dict(self.cfg)
+        # every child keeps its parameters where a one-process run would
+        layout["state_dir"] = str(Path(self.cfg.state_dir or self.run_dir / "sim-state").resolve())
+        resolved.write_text(json.dumps(layout, indent=1))
         for v in self.cfg.vehicles:
             sub = self.run_dir / f"vehicle-{v.sysid}"
             self.children[v.sysid] = subprocess.Popen(

@@ -3,13 +3,19 @@
 Commanded velocity v_c comes from the active control (ENU, metres, seconds):
   VEL:  v_c = v_sp
   POS:  v_c = K_p (p_sp - p) + v_ff          (horizontal and vertical parts clamped apart)
-  LAND: v_c = (K_p (p_sp - p)_xy, -v_land)
-and the velocity follows it with a first-order lag and acceleration limits
-  dv/dt = sat_a((v_c - v) / tau),   |v_xy| <= v_max_xy,  -v_max_dn <= v_z <= v_max_up,
+  LAND: v_c = (K_p (p_sp - p)_xy, -v_land(h))
+  ACC:  v_c = v                              (no velocity loop: the acceleration setpoint acts)
+and the velocity follows it with a first-order lag, an acceleration feed-forward a_ff and
+acceleration limits
+  dv/dt = sat_a((v_c - v) / tau + a_ff),   |v_xy| <= v_max_xy,  -v_max_dn <= v_z <= v_max_up,
+where the landing descent rate depends on the height h above the ground: v_land_high above
+land_alt_hi, v_land below land_alt_lo, linear between (ArduPilot: LAND_SPEED_HIGH above
+LAND_ALT_LOW, LAND_SPEED below, a step; PX4: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1, MPC_LAND_SPEED
+below MPC_LAND_ALT2),
 the ground velocity adds the wind, p' = v + w (only in the air), and the ground (each vehicle's
 home altitude) stops any descent. Roll/pitch are the tilt that produces the horizontal
 acceleration, tan(pitch) = -a_fwd / g, tan(roll) = a_right / g; yaw follows a yaw or yaw-rate
-setpoint with a rate limit.
+setpoint with a rate limit (yaw_rate_max, per vehicle: CONDITION_YAW sets it).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ ACC_XY = 5.0          # m/s^2
 ACC_Z = 3.0
 YAW_RATE_MAX = np.radians(90.0)
 
-IDLE, VEL, POS, LAND = 0, 1, 2, 3
+IDLE, VEL, POS, LAND, ACC = 0, 1, 2, 3, 4
 
 
 class Fleet:
@@ -50,12 +56,17 @@ class Fleet:
         self.v_sp = np.zeros((n, 3))
         self.p_sp = self.home.copy()
         self.v_ff = np.zeros((n, 3))
+        self.a_ff = np.zeros((n, 3))    # acceleration setpoint / feed-forward, ENU m/s^2
         self.yaw_sp = np.full(n, np.nan)
         self.yaw_rate_sp = np.full(n, np.nan)
+        self.yaw_rate_max = np.full(n, YAW_RATE_MAX)
         self.vmax_xy = np.full(n, 5.0)
         self.vmax_up = np.full(n, 2.5)
         self.vmax_dn = np.full(n, 1.5)
-        self.land_speed = np.full(n, 0.5)
+        self.land_speed = np.full(n, 0.5)       # final descent rate, m/s
+        self.land_speed_high = np.full(n, 1.5)  # descent rate high above the ground, m/s
+        self.land_alt_lo = np.full(n, 10.0)     # below this height: land_speed, m
+        self.land_alt_hi = np.full(n, 10.0)     # above this height: land_speed_high, m
         self.battery_used_mah = np.zeros(n)
         self.battery_capacity_mah = np.full(n, 5000.0)
 
@@ -63,6 +74,7 @@ class Fleet:
         """Position control at the current position (what 'stop and hold' means)."""
         self.p_sp[i] = self.pos[i]
         self.v_ff[i] = 0.0
+        self.a_ff[i] = 0.0
         self.ctrl[i] = POS if not self.landed[i] else IDLE
 
     def step(self, dt: float) -> None:
@@ -75,16 +87,19 @@ class Fleet:
         vc[pos_m] = KP_POS * (self.p_sp[pos_m] - self.pos[pos_m]) + self.v_ff[pos_m]
         land_m = ctrl == LAND
         vc[land_m, :2] = KP_POS * (self.p_sp[land_m, :2] - self.pos[land_m, :2])
-        vc[land_m, 2] = -self.land_speed[land_m]
+        vc[land_m, 2] = -self.descent_rate(land_m)
+        acc_m = ctrl == ACC
+        vc[acc_m] = self.vel[acc_m]
         vc[~self.armed] = 0.0
         vc = self._clamp_velocity(vc)
+        a_ff = np.where((self.armed & ((ctrl == VEL) | pos_m | acc_m))[:, None], self.a_ff, 0.0)
 
         # lift-off: an armed vehicle on the ground leaves it only when asked to climb
-        lift = self.landed & self.armed & (vc[:, 2] > 0.05)
+        lift = self.landed & self.armed & ((vc[:, 2] > 0.05) | (acc_m & (a_ff[:, 2] > 0.05)))
         self.landed &= ~lift
         vc[self.landed] = 0.0
 
-        a = (vc - self.vel) / TAU
+        a = (vc - self.vel) / TAU + a_ff
         axy = np.hypot(a[:, 0], a[:, 1])
         scale = np.minimum(1.0, ACC_XY / np.maximum(axy, 1e-9))
         a[:, :2] *= scale[:, None]
@@ -114,7 +129,7 @@ class Fleet:
         rate[has_yaw] = KP_YAW * err
         has_rate = ~has_yaw & np.isfinite(self.yaw_rate_sp)
         rate[has_rate] = self.yaw_rate_sp[has_rate]
-        rate = np.clip(rate, -YAW_RATE_MAX, YAW_RATE_MAX)
+        rate = np.clip(rate, -self.yaw_rate_max, self.yaw_rate_max)
         rate[self.landed | ~self.armed] = 0.0
         self.yaw_rate = rate
         self.yaw = np.mod(self.yaw + rate * dt, 2 * np.pi)
@@ -126,6 +141,14 @@ class Fleet:
 
         current = np.where(self.armed, np.where(self.landed, 2.0, 18.0), 0.5)  # A
         self.battery_used_mah += current * dt / 3.6
+
+    def descent_rate(self, rows) -> np.ndarray:
+        """The landing descent rate (m/s, positive down) of the vehicles rows at their height."""
+        h = self.pos[rows, 2] - self.home[rows, 2]
+        lo, hi = self.land_alt_lo[rows], self.land_alt_hi[rows]
+        frac = np.clip((h - lo) / np.maximum(hi - lo, 1e-6), 0.0, 1.0)
+        slow, fast = self.land_speed[rows], self.land_speed_high[rows]
+        return slow + (np.maximum(fast, slow) - slow) * frac
 
     def _clamp_velocity(self, v: np.ndarray) -> np.ndarray:
         sxy = np.hypot(v[:, 0], v[:, 1])

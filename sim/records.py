@@ -2,6 +2,7 @@
 
 truth.csv     one row per vehicle at a fixed rate: true state in the common ENU frame
 setpoints.csv every SET_POSITION_TARGET_* received, applied or with the reason it was ignored
+              (for GLOBAL_INT ones, x, y, z are latitude, longitude in degrees and altitude)
 events.csv    arm/disarm, mode changes, takeoff/landing, failsafes, kills, parameter changes
 Rows are buffered and flushed every second and on exit (SIGTERM/SIGINT).
 """
@@ -70,16 +71,21 @@ class Records:
         """Kept as numbers, formatted at flush(): one at a time, the formatting cost ~14 % of
         the emulator's CPU with 100 vehicles' setpoints at 20 Hz (cold caches between them)."""
         nan = float("nan")
+        if hasattr(msg, "lat_int"):  # GLOBAL_INT: x, y, z hold lat, lon (deg) and alt (m)
+            where = (msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt)
+        else:
+            where = (getattr(msg, "x", nan), getattr(msg, "y", nan), getattr(msg, "z", nan))
         self._setpoints.append((
             time.monotonic() - self.start_mono, sysid, getattr(msg, "type_mask", ""),
-            getattr(msg, "coordinate_frame", ""),
-            *(getattr(msg, k, nan) for k in SETPOINT_FIELDS), int(applied), detail))
+            getattr(msg, "coordinate_frame", ""), *where,
+            *(getattr(msg, k, nan) for k in SETPOINT_FIELDS[3:]), int(applied), detail))
 
     def _write_setpoints(self) -> None:
         rows, self._setpoints = self._setpoints, []
         base = self.start_unix
         self._writers["setpoints"].writerows(
-            (f"{base + t:.3f}", f"{t:.3f}", sysid, mask, frame, *(f"{v:.4g}" for v in values),
+            (f"{base + t:.3f}", f"{t:.3f}", sysid, mask, frame,
+             *(f"{v:.9g}" if k < 2 else f"{v:.4g}" for k, v in enumerate(values)),
              applied, detail)
             for t, sysid, mask, frame, *values, applied, detail in rows)
 

@@ -4,6 +4,11 @@ A selector waits on every vehicle socket and the control socket; a fixed-rate ti
 the physics for all vehicles at once (numpy), runs the autopilots' periodic checks, and sends the
 telemetry that is due, one vectorised batch per message type and link. Rates are kept by
 next_due += interval, so they hold on average even when a tick is late.
+
+Receiving is budgeted per socket and tick (sim/link.py): a socket that used its budget leaves the
+selector until the next tick, so a flood on one vehicle's port costs that vehicle its commands
+and never the other vehicles' telemetry or the physics. Every accepted frame passes one gate,
+Vehicle.refuse (sim/autopilot.py), before it is acted on.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sim.autopilot import ACCEPTED, DENIED, UNSUPPORTED, AutopilotState, Vehicle
 from sim.config import SimConfig
 from sim.flavours import FLAVOURS
-from sim.link import DelayQueue, Endpoint
+from sim.link import DelayQueue, Endpoint, Source, kernel_drops
 from sim.physics import Fleet
 from sim.records import Records
 from sim.telemetry import BY_ID, PACKERS, STREAMS, Reporter, landed_state
@@ -33,8 +38,13 @@ LINKS = ("offboard", "gcs")
 CATCH_UP = 0.25  # s: a stream this far behind catches up; further behind, it skips
 AUTOPILOT_VERSION_ID = 148
 HOME_POSITION_ID = 242
-# only what is true: MAVLINK2 | SET_POSITION_TARGET_LOCAL_NED | COMMAND_INT | PARAM_FLOAT
-CAPABILITIES = 8192 | 128 | 8 | 2
+# only what is true: MAVLINK2 | SET_POSITION_TARGET_GLOBAL_INT | SET_POSITION_TARGET_LOCAL_NED |
+# COMMAND_INT | MISSION_INT | MISSION_FLOAT, and the parameter encoding of the flavour (PX4
+# bytewise, ArduPilot C cast); no FTP, fence, rally, terrain or attitude targets
+CAPABILITIES = 8192 | 256 | 128 | 8 | 4 | 1
+PARAM_ENCODING = {"ardupilot": 131072 | 2, "px4": 16}
+HEARTBEAT, HOME_POSITION, MISSION_CURRENT = (BY_ID[0], BY_ID[HOME_POSITION_ID], BY_ID[42])
+LATE_TICK = 2.0  # a tick that integrates more than this many tick periods is counted as late
 
 
 BATCH_RECEIVE_FROM = 16  # vehicles: from this fleet size, sockets are read on the tick only
@@ -57,7 +67,8 @@ def aligned_due(interval: float, now_unix: float, now_mono: float) -> float:
 
 
 class Emulator:
-    def __init__(self, cfg: SimConfig, run_dir: Path, out=None) -> None:
+    def __init__(self, cfg: SimConfig, run_dir: Path, out=None,
+                 state_dir: Path | None = None) -> None:
         self.cfg = cfg
         self.out = out or sys.stdout
         self.flavour = FLAVOURS[cfg.flavour]
@@ -74,7 +85,7 @@ class Emulator:
         homes = np.array([v.home for v in cfg.vehicles], float)
         self.fleet = Fleet(homes, np.array([v.yaw_deg for v in cfg.vehicles]),
                            np.array([v.faults.wind for v in cfg.vehicles], float))
-        self.state = AutopilotState(n, self.flavour.autopilot)
+        self.state = AutopilotState(n, self.flavour.autopilot, homes)
         noise = np.array([v.faults.position_noise for v in cfg.vehicles])
         self.reporter = Reporter(self.fleet, self.state, cfg.origin, noise, self.rng)
         self.delays = DelayQueue()
@@ -83,8 +94,14 @@ class Emulator:
         self.seq = np.zeros((n, 2), np.int64)
         self.encoder = mav.MAVLink(None, 0, 1)
         self.endpoints: list[list[Endpoint | None]] = [[None] * n, [None] * n]
+        self.state_dir = state_dir or (Path(cfg.state_dir) if cfg.state_dir
+                                       else run_dir / "sim-state")
         self.vehicles = [Vehicle(k, v.sysid, self.flavour, self.fleet, self.state, cfg.origin,
-                                 self, cfg.params) for k, v in enumerate(cfg.vehicles)]
+                                 self, cfg.params, self._state_file(k, v.sysid))
+                         for k, v in enumerate(cfg.vehicles)]
+        for v in self.vehicles:
+            if v.params.load_problem:
+                self.records.event(v.sysid, "params", v.params.load_problem)
         self.selector = selectors.DefaultSelector()
         self.stopping = False
         self.control: socket.socket | None = None
@@ -104,8 +121,18 @@ class Emulator:
         # where the time goes (seconds of perf_counter), reported by the `status` command
         self.prof = dict.fromkeys(("idle", "receive", "physics", "autopilot", "telemetry",
                                    "send", "truth"), 0.0)
-        self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0, "sim_time": 0.0}
+        self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0, "late_ticks": 0,
+                      "max_tick_gap": 0.0, "sim_time": 0.0}
         self.errors = 0
+        self.throttled: list[Endpoint] = []
+        self.last_rx = np.zeros(n, np.int64)      # datagrams read, at the last 1 s update
+        self.last_drop = np.zeros(n, np.int64)    # of those dropped, at the last 1 s update
+
+    def _state_file(self, row: int, sysid: int) -> Path:
+        """Where vehicle `row` keeps its parameters between runs (by sysid; the rows past 255 of
+        a benchmark fleet, whose sysids repeat, by row too)."""
+        name = f"{self.flavour.name}-vehicle-{sysid}" + (f"-{row + 1}" if row >= 255 else "")
+        return self.state_dir / f"{name}.json"
 
     # -- start-up ---------------------------------------------------------------------------
     def bind(self) -> None:
@@ -176,20 +203,23 @@ class Emulator:
     # -- the loop ---------------------------------------------------------------------------
     def run(self, duration: float | None = None) -> None:
         dt = 1.0 / self.cfg.tick_rate
+        self.dt = dt
         truth_dt = 1.0 / self.cfg.truth_rate if self.cfg.truth_rate > 0 else math.inf
-        next_tick = time.monotonic()
-        last_step = next_tick
-        next_truth = next_tick
-        next_flush = next_tick + 1.0
-        next_checks = next_tick
-        end = next_tick + duration if duration else math.inf
-        die_at = [(self.start_mono + v.faults.die_at, row)
-                  for row, v in enumerate(self.cfg.vehicles) if v.faults.die_at is not None]
+        now = time.monotonic()
+        self.next_tick = now
+        self.last_step = now
+        self.next_truth = now
+        self.next_second = now + 1.0
+        self.next_checks = now
+        self.truth_dt = truth_dt
+        end = now + duration if duration else math.inf
+        self.die_at = [(self.start_mono + v.faults.die_at, row)
+                       for row, v in enumerate(self.cfg.vehicles) if v.faults.die_at is not None]
         prof = self.prof
         clock = time.perf_counter
         while not self.stopping:
             now = time.monotonic()
-            wake = next_tick
+            wake = self.next_tick
             nd = self.delays.next_due()
             if nd is not None and nd < wake:
                 wake = nd
@@ -204,59 +234,108 @@ class Emulator:
                 ready = self.selector.select(max(0.0, wake - now))
             t1 = clock()
             prof["idle"] += t1 - t0
-            for key, _ in ready:
-                if key.data is None:
-                    self._control()
-                else:
-                    key.data.receive(self._dispatch)
+            self._receive(ready)
             now = time.monotonic()
             self.delays.run_due(now)
-            t2 = clock()
-            prof["receive"] += t2 - t1
-            if now < next_tick:
+            prof["receive"] += clock() - t1
+            if now < self.next_tick:
                 continue
-            # integrate all the wall time since the last step, so that simulated time keeps up
-            # with the clock on a starved machine: up to 10 steps, each at most 0.1 s (stable
-            # for the 0.3 s lag); only a stall over 1 s (a stopped process) is dropped
-            elapsed = now - last_step
-            if elapsed > 1.0:
-                self.stats["skipped_steps"] += int((elapsed - 1.0) / dt)
-                elapsed = 1.0
-            steps = min(10, max(1, math.ceil(elapsed / dt - 1e-9)))
-            step_dt = elapsed / steps
-            for _ in range(steps):
-                self.fleet.step(step_dt)
-            self.stats["steps"] += steps
-            self.stats["sim_time"] += elapsed
-            last_step = now
-            next_tick += dt
-            if next_tick < now:
-                next_tick = now + dt
-            self.stats["ticks"] += 1
-            t3 = clock()
-            prof["physics"] += t3 - t2
-            if now >= next_checks:
-                next_checks = now + 0.05
-                for vehicle in self.vehicles:
-                    if vehicle.alive:
-                        vehicle.tick(now)
-                for t, row in die_at:
-                    if now >= t and self.alive[row]:
-                        self.kill(row, "die_at")
-            t4 = clock()
-            prof["autopilot"] += t4 - t3
-            self._telemetry(now)
-            t5 = clock()
-            prof["telemetry"] += t5 - t4
-            if now >= next_truth:
-                next_truth = max(next_truth + truth_dt, now)
-                self._truth()
-                prof["truth"] += clock() - t5
-            if now >= next_flush:
-                next_flush = now + 1.0
-                self.records.flush()
+            self.tick(now)
             if now >= end:
                 break
+
+    def _receive(self, ready) -> None:
+        """Read the ready sockets within their budgets; a socket that used its budget leaves
+        the selector until the next tick."""
+        for key, _ in ready:
+            ep = key.data
+            if ep is None:
+                self._control()
+            elif not ep.receive(self._dispatch):
+                self.selector.unregister(ep.sock)
+                self.throttled.append(ep)
+
+    def tick(self, now: float) -> None:
+        """One scheduler tick: physics, receive budgets, autopilots, telemetry, records."""
+        prof, clock = self.prof, time.perf_counter
+        t0 = clock()
+        self.physics_tick(now)
+        self._new_receive_budgets()
+        t1 = clock()
+        prof["physics"] += t1 - t0
+        if now >= self.next_checks:
+            self.next_checks = now + 0.05
+            for vehicle in self.vehicles:
+                if vehicle.alive:
+                    vehicle.tick(now)
+            for t, row in self.die_at:
+                if now >= t and self.alive[row]:
+                    self.kill(row, "die_at")
+        t2 = clock()
+        prof["autopilot"] += t2 - t1
+        self._telemetry(now)
+        t3 = clock()
+        prof["telemetry"] += t3 - t2
+        if now >= self.next_truth:
+            self.next_truth = max(self.next_truth + self.truth_dt, now)
+            self._truth()
+            prof["truth"] += clock() - t3
+        if now >= self.next_second:
+            self.next_second = now + 1.0
+            self._every_second()
+
+    def physics_tick(self, now: float) -> None:
+        """Integrate every vehicle over the wall time since the last tick, so that simulated
+        time keeps up with the clock on a starved machine: up to 10 sub-steps, each at most
+        0.1 s (stable for the 0.3 s lag); only a stall over 1 s (a stopped process) is dropped
+        and counted in skipped_steps. Whatever must see every step (a separation monitor, say)
+        belongs here, after the integration."""
+        dt = self.dt
+        elapsed = now - self.last_step
+        self.stats["max_tick_gap"] = max(self.stats["max_tick_gap"], elapsed)
+        if elapsed > LATE_TICK * dt:
+            self.stats["late_ticks"] += 1
+        if elapsed > 1.0:
+            self.stats["skipped_steps"] += int((elapsed - 1.0) / dt)
+            elapsed = 1.0
+        steps = min(10, max(1, math.ceil(elapsed / dt - 1e-9)))
+        step_dt = elapsed / steps
+        for _ in range(steps):
+            self.fleet.step(step_dt)
+        self.stats["steps"] += steps
+        self.stats["sim_time"] += elapsed
+        self.last_step = now
+        self.next_tick += dt
+        if self.next_tick < now:
+            self.next_tick = now + dt
+        self.stats["ticks"] += 1
+
+    def _new_receive_budgets(self) -> None:
+        for ep in self.throttled:
+            self.selector.register(ep.sock, selectors.EVENT_READ, ep)
+        self.throttled = []
+        for link in self.endpoints:
+            for ep in link:
+                if ep is not None:
+                    ep.new_tick()
+
+    def _every_second(self) -> None:
+        """Flush the records, save changed parameters, refresh the link error counters."""
+        self.records.flush()
+        for vehicle in self.vehicles:
+            vehicle.params.save()
+        rx = np.zeros(self.n, np.int64)
+        dropped = np.zeros(self.n, np.int64)
+        for link in self.endpoints:
+            for row, ep in enumerate(link):
+                if ep is not None:
+                    rx[row] += ep.datagrams
+                    dropped[row] += ep.malformed + ep.over_budget
+        self.state.comm_errors[:] = dropped
+        d_rx = np.maximum(rx - self.last_rx, 1)
+        self.state.comm_drop_rate[:] = np.minimum(
+            10000, (dropped - self.last_drop) * 10000 // d_rx)
+        self.last_rx, self.last_drop = rx, dropped
 
     def _truth(self) -> None:
         modes = [v.mode.name for v in self.vehicles]
@@ -323,24 +402,48 @@ class Emulator:
         self._send_rows(link, idx.tolist(), self._pack_stream(link, k, idx, boot_ms))
 
     # -- services the autopilots use ----------------------------------------------------------
-    def send(self, ep: Endpoint, msg) -> None:
+    def _pack(self, row: int, link: int, msg, v1: bool = False) -> bytes:
         enc = self.encoder
-        enc.srcSystem = int(self.sysids[ep.row])
-        enc.seq = int(self.seq[ep.row, ep.link_index]) % 256
-        frame = msg.pack(enc)
-        self.seq[ep.row, ep.link_index] += 1
-        ep.send(frame)
+        enc.srcSystem = int(self.sysids[row])
+        enc.seq = int(self.seq[row, link]) % 256
+        self.seq[row, link] += 1
+        return msg.pack(enc, force_mavlink1=v1 and msg.id < 256)
 
-    def heartbeat_now(self, row: int) -> None:
+    def reply(self, src: Source, msg) -> None:
+        """A message to the client that sent src's frame only, in its MAVLink version."""
+        ep = src.ep
+        if ep is None or not self.alive[ep.row]:
+            return
+        ep.send(self._pack(ep.row, ep.link_index, msg, src.v1), to=src.addr)
+
+    def broadcast(self, row: int, msg) -> None:
+        """A message to every client of vehicle `row`, on both links."""
+        if not self.alive[row]:
+            return
+        for link in (0, 1):
+            ep = self.endpoints[link][row]
+            if ep is not None:
+                ep.send(self._pack(row, link, msg))
+
+    def statustext(self, row: int, severity: int, text: str) -> None:
+        self.broadcast(row, mav.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def _now_stream(self, row: int, k: int) -> None:
         if not self.alive[row]:
             return
         boot_ms = int((time.monotonic() - self.start_mono) * 1000) & 0xFFFFFFFF
         for link in (0, 1):
             if self.endpoints[link][row] is not None:
-                self._send_stream(link, 0, np.array([row]), boot_ms)
+                self._send_stream(link, k, np.array([row]), boot_ms)
 
-    def statustext(self, ep: Endpoint, row: int, text: str) -> None:
-        self.send(ep, mav.MAVLink_statustext_message(4, text.encode()[:50]))
+    def heartbeat_now(self, row: int) -> None:
+        self._now_stream(row, HEARTBEAT)
+
+    def home_changed(self, row: int) -> None:
+        self._now_stream(row, HOME_POSITION)
+
+    def mission_current_now(self, row: int) -> None:
+        self._now_stream(row, MISSION_CURRENT)
 
     def event(self, sysid: int, event: str, detail: str) -> None:
         self.records.event(sysid, event, detail)
@@ -348,14 +451,11 @@ class Emulator:
     def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
         self.records.setpoint(sysid, msg, applied, detail)
 
-    def count_foreign(self, row: int) -> None:
-        self.foreign[row] += 1
-
-    def set_interval(self, row: int, ep: Endpoint, msgid: float, interval_us: float):
+    def set_interval(self, row: int, src: Source, msgid: float, interval_us: float):
         k = BY_ID.get(int(msgid)) if math.isfinite(msgid) else None
         if k is None:
             return UNSUPPORTED, f"SET_MESSAGE_INTERVAL: message {msgid:g} is not streamed"
-        link = ep.link_index
+        link = src.ep.link_index
         if interval_us == 0:
             self.interval[row, link, k] = self.default_interval[row, link, k]
         elif interval_us < 0:
@@ -368,25 +468,25 @@ class Emulator:
                                                   time.monotonic())
         return ACCEPTED, ""
 
-    def request_message(self, row: int, ep: Endpoint, msgid: float):
+    def request_message(self, row: int, src: Source, msgid: float):
         msgid = int(msgid) if math.isfinite(msgid) else -1
         if msgid == AUTOPILOT_VERSION_ID:
-            self.delays.push(0.0, self._send_version, ep)
+            self.delays.push(0.0, self._send_version, src)
             return ACCEPTED, ""
         k = BY_ID.get(msgid)
         if k is None:
             return UNSUPPORTED, ""
         boot_ms = int((time.monotonic() - self.start_mono) * 1000) & 0xFFFFFFFF
-        self.delays.push(0.0, self._send_stream, ep.link_index, k, np.array([row]), boot_ms)
+        self.delays.push(0.0, self._send_stream, src.ep.link_index, k, np.array([row]), boot_ms)
         return ACCEPTED, ""
 
-    def _send_version(self, ep: Endpoint) -> None:
+    def _send_version(self, src: Source) -> None:
         version = (4 << 24) | (5 << 16) | (0 << 8) | 255 if self.flavour.name == "ardupilot" \
             else (1 << 24) | (15 << 16) | (0 << 8) | 255
-        sysid = int(self.sysids[ep.row])
-        self.send(ep, mav.MAVLink_autopilot_version_message(
-            CAPABILITIES, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740 + sysid,
-            sysid, [0] * 18))
+        sysid = int(self.sysids[src.ep.row])
+        self.reply(src, mav.MAVLink_autopilot_version_message(
+            CAPABILITIES | PARAM_ENCODING[self.flavour.name], version, 0, 0, 0, [0] * 8, [0] * 8,
+            [0] * 8, 0x1209, 0x5740 + sysid, sysid, [0] * 18))
 
     # -- control channel ------------------------------------------------------------------------
     def kill(self, row: int, why: str) -> None:
@@ -412,7 +512,7 @@ class Emulator:
         return self.row_of.get(sysid)
 
     def _control(self) -> None:
-        while True:
+        for _ in range(64):  # a flood on the control port is bounded too
             try:
                 data, addr = self.control.recvfrom(4096)
             except (BlockingIOError, InterruptedError):
@@ -427,8 +527,30 @@ class Emulator:
             except OSError:
                 pass
 
+    def rx_counters(self, row: int, drops: dict[int, int]) -> dict:
+        """What vehicle `row`'s sockets received and dropped (summed over both links)."""
+        out = {"datagrams": 0, "frames": 0, "malformed": 0, "over_budget": 0,
+               "throttled_ticks": 0, "kernel_drops": 0}
+        for link in (0, 1):
+            ep = self.endpoints[link][row]
+            if ep is not None:
+                for key, value in ep.counters().items():
+                    out[key] += value
+                out["kernel_drops"] += drops.get(ep.local_port, 0)
+        return out
+
+    def _vehicle_status(self, v: Vehicle, drops: dict[int, int]) -> dict:
+        return {"sysid": v.sysid, "alive": v.alive, "armed": v.armed, "mode": v.mode.name,
+                "landed": v.landed, "setpoints_applied": v.setpoints_applied,
+                "setpoints_ignored": v.setpoints_ignored,
+                "foreign_ignored": int(self.foreign[v.i]),
+                "mission_items": len(v.missions.items),
+                "mission_current": int(self.state.mission_seq[v.i]),
+                "rx": self.rx_counters(v.i, drops)}
+
     def control_command(self, line: str) -> dict:
-        """`kill SYSID`, `revive SYSID`, `status`, `stats`, `stop` -> a JSON-able reply."""
+        """`kill SYSID`, `revive SYSID`, `status [SYSID]`, `stats`, `stop` -> a JSON-able
+        reply."""
         words = line.split()
         if not words:
             return {"ok": False, "error": "empty command; use kill/revive SYSID, status or stop"}
@@ -440,14 +562,22 @@ class Emulator:
             (self.kill if verb == "kill" else self.revive)(row, "control channel")
             return {"ok": True, "sysid": int(words[1]), "alive": bool(self.alive[row])}
         if verb == "status":
-            return {"ok": True, "vehicles": [
-                {"sysid": v.sysid, "alive": v.alive, "armed": v.armed, "mode": v.mode.name,
-                 "landed": v.landed, "setpoints_applied": v.setpoints_applied,
-                 "setpoints_ignored": v.setpoints_ignored,
-                 "foreign_ignored": int(self.foreign[v.i])} for v in self.vehicles]}
+            drops = kernel_drops()
+            if len(words) == 2 and words[1].isdigit():
+                row = self._row(int(words[1]))
+                if row is None:
+                    return {"ok": False, "error": f"no vehicle with sysid {words[1]}"}
+                return {"ok": True, "vehicles": [self._vehicle_status(self.vehicles[row],
+                                                                      drops)]}
+            return {"ok": True, "vehicles": [self._vehicle_status(v, drops)
+                                             for v in self.vehicles]}
         if verb == "stats":
+            drops = kernel_drops()
+            rx = [self.rx_counters(row, drops) for row in range(self.n)]
             return {"ok": True, "uptime": time.monotonic() - self.start_mono,
                     "tick_rate": self.cfg.tick_rate, **self.stats,
+                    "errors": self.errors, "delay_queue": len(self.delays),
+                    "rx": {key: sum(r[key] for r in rx) for key in rx[0]} if rx else {},
                     "seconds": {k: round(v, 4) for k, v in self.prof.items()},
                     "sent": {s.name: [int(self.sent_by_stream[0, k]),
                                       int(self.sent_by_stream[1, k])]
@@ -455,26 +585,25 @@ class Emulator:
         if verb == "stop":
             self.stopping = True
             return {"ok": True}
-        return {"ok": False, "error": f"unknown command {line!r}; use kill/revive SYSID, status, "
-                                      "or stop"}
+        return {"ok": False, "error": f"unknown command {line!r}; use kill/revive SYSID, "
+                                      "status [SYSID], stats or stop"}
 
-    def _dispatch(self, msg, ep: Endpoint) -> None:
-        if ep.link_index == 1:
-            # every vehicle sends to the one GCS port, and a GCS (MAVProxy's udpin) answers to
-            # whichever vehicle it heard last: the GCS links act as one network, so a message
-            # for another sysid is handed to that vehicle, which answers on its own GCS link
-            target = getattr(msg, "target_system", 0)
-            if target and target != self.sysids[ep.row]:
-                row = self.row_of.get(int(target))
-                if row is not None and self.endpoints[1][row] is not None:
-                    ep = self.endpoints[1][row]
-        if not self.alive[ep.row]:
+    def _dispatch(self, msg, src: Source) -> None:
+        """A decoded frame from a vehicle's socket: its vehicle accepts or refuses it (the one
+        gate, Vehicle.refuse); only an accepted frame makes its sender a peer and is acted on."""
+        row = src.ep.row
+        if not self.alive[row]:
             return
+        vehicle = self.vehicles[row]
+        if vehicle.refuse(msg, src) is not None:
+            self.foreign[row] += 1
+            return
+        src.ep.add_peer(src.addr)
         try:
-            self.vehicles[ep.row].handle(msg, ep)
+            vehicle.handle(msg, src)
         except Exception as exc:  # one odd message must never stop N vehicles
             self.errors += 1
-            self.event(int(self.sysids[ep.row]), "error",
+            self.event(int(self.sysids[row]), "error",
                        f"{msg.get_type()} not handled: {type(exc).__name__}: {exc}")
 
     # -- shutdown -----------------------------------------------------------------------------
@@ -494,5 +623,7 @@ class Emulator:
             self.control.close()
         self.selector.close()
         self._truth()
+        for vehicle in self.vehicles:
+            vehicle.params.save()
         self.records.flush()
         self.records.close()

@@ -13,8 +13,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim.frames import BatchPacker, MessageSpec
 
-# SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, geofence, battery, pre-arm checks pass
-SENSORS = 0x01 | 0x02 | 0x04 | 0x08 | 0x20 | 0x100000 | 0x2000000 | 0x10000000
+# SYS_STATUS sensor bits, only what the emulated vehicle has: 3D gyro, accel and magnetometer,
+# barometer, GPS, AHRS, battery monitor, motor outputs, and the pre-arm check (it always passes).
+# The control loops (angular rate, attitude, yaw, altitude, horizontal position) are present and
+# enabled while armed, as ArduPilot reports them. No geofence, RC receiver, optical flow, terrain
+# or logging: their bits stay clear, so no client announces a fence that does not exist.
+SENSORS = 0x01 | 0x02 | 0x04 | 0x08 | 0x20 | 0x200000 | 0x2000000 | 0x8000 | 0x10000000
+CONTROLS = 0x400 | 0x800 | 0x1000 | 0x2000 | 0x4000
 
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
 
@@ -41,6 +46,7 @@ STREAMS = (
     Stream("GPS_RAW_INT", mav.MAVLink_gps_raw_int_message, 1.0, 2.0),
     Stream("VFR_HUD", mav.MAVLink_vfr_hud_message, 0.0, 4.0),
     Stream("BATTERY_STATUS", mav.MAVLink_battery_status_message, 0.5, 0.5),
+    Stream("MISSION_CURRENT", mav.MAVLink_mission_current_message, 1.0, 1.0),
 )
 TELEMETRY = {s.name: s for s in STREAMS}
 BY_ID = {s.message_class.id: k for k, s in enumerate(STREAMS)}
@@ -52,7 +58,7 @@ class Reporter:
 
     def __init__(self, fleet, state, origin, noise_sigma: np.ndarray, rng) -> None:
         self.fleet = fleet
-        self.state = state  # autopilot arrays: custom_mode, base_mode, system_status, sp_*
+        self.state = state  # autopilot arrays (sim.autopilot.AutopilotState)
         self.origin = origin
         self.noise = noise_sigma
         self.rng = rng
@@ -104,10 +110,12 @@ class Reporter:
             p["yawspeed"] = f.yaw_rate[idx]
         elif name == "SYS_STATUS":
             volts, amps, remaining = f.battery()
-            for key in ("onboard_control_sensors_present", "onboard_control_sensors_enabled",
-                        "onboard_control_sensors_health"):
-                p[key] = SENSORS
+            p["onboard_control_sensors_present"] = SENSORS | CONTROLS
+            p["onboard_control_sensors_enabled"] = SENSORS | np.where(f.armed[idx], CONTROLS, 0)
+            p["onboard_control_sensors_health"] = SENSORS | CONTROLS
             p["load"] = 200
+            p["errors_comm"] = np.minimum(s.comm_errors[idx], 65535)
+            p["drop_rate_comm"] = s.comm_drop_rate[idx]
             p["voltage_battery"] = np.round(volts[idx] * 1000)
             p["current_battery"] = np.round(amps[idx] * 100)
             p["battery_remaining"] = np.round(remaining[idx])
@@ -160,13 +168,20 @@ class Reporter:
             p["battery_remaining"] = np.round(remaining[idx])
             p["charge_state"] = 1
         elif name == "HOME_POSITION":
-            h = f.home[idx]
+            h = s.home[idx]
             lat, lon, alt = self.origin.to_global(h[:, 0], h[:, 1], h[:, 2])
             p["latitude"] = np.round(lat * 1e7)
             p["longitude"] = np.round(lon * 1e7)
             p["altitude"] = np.round(alt * 1000)
+            rel = h - f.home[idx]  # in the vehicle's LOCAL_NED frame (origin where it booted)
+            p["x"], p["y"], p["z"] = rel[:, 1], rel[:, 0], -rel[:, 2]
             p["q"] = (1.0, 0.0, 0.0, 0.0)
             p["time_usec"] = boot_ms * 1000
+        elif name == "MISSION_CURRENT":
+            p["seq"] = s.mission_seq[idx]
+            p["total"] = s.mission_total[idx]
+            p["mission_state"] = s.mission_state[idx]
+            p["mission_mode"] = s.mission_mode[idx]
         return p
 
 

@@ -147,7 +147,7 @@ def test_setpoint_masks_frames_and_ignored(processes, tmp_path):
     assert c.command(400, 1) == ACCEPTED
     assert c.command(22, 0, 0, 0, 0, 0, 0, 2) == ACCEPTED
     assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -1.9) is not None
-    c.velocity(1, 0, 0, mask=0)                 # acceleration not ignored -> unsupported
+    c.velocity(1, 0, 0, mask=0x0E3F)            # a force setpoint (FORCE + acceleration)
     c.velocity(1, 0, 0, mask=3527, frame=6)     # GLOBAL_RELATIVE_ALT_INT frame: unsupported
     c.velocity(1, 0, 0, mask=3527 & ~1)         # x position used, y/z not: partial axes
     # position-only, LOCAL_NED: 2 m north of home at 2 m altitude, with a yaw of 90 deg
@@ -170,7 +170,7 @@ def test_setpoint_masks_frames_and_ignored(processes, tmp_path):
     stop(proc)
     with open(tmp_path / "run" / "setpoints.csv") as f:
         ignored = [s["detail"] for s in csv.DictReader(f) if s["applied"] == "0"]
-    assert len(ignored) == 3 and any("acceleration" in d for d in ignored)
+    assert len(ignored) == 3 and any("force" in d for d in ignored)
 
 
 def test_rates_follow_set_message_interval(processes, tmp_path):
@@ -308,7 +308,7 @@ def test_one_vehicle_per_process(processes, tmp_path):
     assert truth(tmp_path / "run", 1) and truth(tmp_path / "run", 2)[-1]["alive"] == "0"
 
 
-def test_gcs_link_sees_every_vehicle_and_routes_by_sysid(processes, tmp_path):
+def test_gcs_link_sees_every_vehicle_and_each_command_runs_once(processes, tmp_path):
     gcs_port = free_udp_port()
     proc, info = start(processes, tmp_path, n=3, gcs_port=gcs_port, gcs_local_base=0)
     assert info["vehicles"][2]["gcs_url"] == f"udpin:127.0.0.1:{gcs_port}"
@@ -320,16 +320,24 @@ def test_gcs_link_sees_every_vehicle_and_routes_by_sysid(processes, tmp_path):
         if hb is not None:
             seen.add(hb.get_srcSystem())
     assert seen == {1, 2, 3}
-    # a command for vehicle 3 that reaches vehicle 1's GCS socket is answered by vehicle 3
+
+    def acks(timeout):
+        out, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            if msg is not None and msg.command == 400:
+                out.append(msg.get_srcSystem())
+        return out
+
+    # a command for vehicle 3 that reaches vehicle 1's socket is not vehicle 1's: dropped
     cmd = gcs.mav.command_long_encode(3, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(gcs.mav)
     gcs.port.sendto(cmd, ("127.0.0.1", info["vehicles"][0]["gcs_vehicle_port"]))
-    deadline = time.monotonic() + 10
-    ack = None
-    while ack is None and time.monotonic() < deadline:
-        msg = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-        if msg is not None and msg.command == 400:
-            ack = msg
-    assert ack is not None and ack.get_srcSystem() == 3 and ack.result == ACCEPTED
+    assert acks(1.5) == []
+    # a GCS that sends every message to every vehicle it heard (MAVSDK, QGC): runs once
+    for v in info["vehicles"]:
+        gcs.port.sendto(cmd, ("127.0.0.1", v["gcs_vehicle_port"]))
+    assert acks(3.0) == [3]
     status = control(info["control"], "status")["vehicles"]
     assert [s["armed"] for s in status] == [False, False, True]
+    assert status[0]["foreign_ignored"] >= 2 and status[1]["foreign_ignored"] >= 1
     stop(proc)

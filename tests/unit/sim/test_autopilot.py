@@ -10,45 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.autopilot import (
-    ACCEPTED,
-    DENIED,
-    FAILED,
-    TEMP_REJECTED,
-    UNSUPPORTED,
-    AutopilotState,
-    Vehicle,
-)
-from sim.flavours import FLAVOURS
-from sim.geo import Origin
-from sim.physics import POS, VEL, Fleet
-
-
-class FakeIO:
-    def __init__(self):
-        self.events = []
-        self.setpoints = []
-
-    def event(self, sysid, event, detail):
-        self.events.append(event)
-
-    def setpoint(self, sysid, msg, applied, detail):
-        self.setpoints.append((applied, detail))
-
-    def heartbeat_now(self, row):
-        pass
-
-
-def vehicle(flavour="ardupilot"):
-    f = FLAVOURS[flavour]
-    fleet = Fleet(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
-    state = AutopilotState(1, f.autopilot)
-    return Vehicle(0, 1, f, fleet, state, Origin(), FakeIO(), {}), fleet
+from sim.autopilot import ACCEPTED, DENIED, FAILED, TEMP_REJECTED, UNSUPPORTED
+from sim.physics import POS, VEL
+from tests.unit.sim.fakes import deliver, vehicle
 
 
 def sp(mask=3527, frame=1, vx=1.0):
     return SimpleNamespace(type_mask=mask, coordinate_frame=frame, x=0, y=0, z=0, vx=vx, vy=0,
-                           vz=0, yaw=0, yaw_rate=0)
+                           vz=0, afx=0, afy=0, afz=0, yaw=0, yaw_rate=0)
 
 
 def cmd(v, command, *params):
@@ -112,31 +81,17 @@ def test_px4_offboard_needs_a_stream_and_falls_back_to_hold():
 def test_px4_takeoff_param7_is_amsl():
     v, fleet = vehicle("px4")
     cmd(v, 400, 1)
-    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 400.0) == DENIED         # below home (488 m)
-    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 498.0) == ACCEPTED
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 498.0) == ACCEPTED       # home is 488 m AMSL
     assert fleet.p_sp[0, 2] == pytest.approx(10.0)
     assert v.mode.name == "AUTO.TAKEOFF"
 
 
-class RecordingIO(FakeIO):
-    def __init__(self):
-        super().__init__()
-        self.sent = []
-
-    def send(self, ep, msg):
-        self.sent.append(msg)
-
-    def statustext(self, ep, row, text):
-        pass
-
-    def count_foreign(self, row):
-        pass
-
-    def set_interval(self, row, ep, msgid, interval):
-        return ACCEPTED, ""
-
-    def request_message(self, row, ep, msgid):
-        return ACCEPTED, ""
+def test_px4_takeoff_below_the_minimum_climbs_to_it_with_a_warning():
+    v, fleet = vehicle("px4")
+    cmd(v, 400, 1)
+    assert cmd(v, 22, 0, 0, 0, 0, 0, 0, 5.0) == ACCEPTED         # MAVProxy `takeoff 5`
+    assert fleet.p_sp[0, 2] == pytest.approx(2.5)                 # MIS_TAKEOFF_ALT
+    assert (2, "Using minimum takeoff altitude: 2.50 m") in v.io.texts
 
 
 any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
@@ -151,16 +106,14 @@ any_float = st.floats(allow_nan=True, allow_infinity=True, width=32)
 def test_any_command_sequence_is_acked_and_never_raises(flavour, commands):
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    f = FLAVOURS[flavour]
-    fleet = Fleet(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)))
-    io = RecordingIO()
-    v = Vehicle(0, 1, f, fleet, AutopilotState(1, f.autopilot), Origin(), io, {})
+    v, fleet = vehicle(flavour)
+    io = v.io
     for command, params, target in commands:
         msg = mav.MAVLink_command_long_message(target, 1, command, 0, *params)
-        v.handle(msg, None)
+        deliver(v, msg)
         v.tick(time.monotonic())
         fleet.step(0.01)
-    acks = [m for m in io.sent if m.get_type() == "COMMAND_ACK"]
+    acks = io.sent("COMMAND_ACK")
     assert len(acks) == sum(1 for _, _, t in commands if t in (0, 1))
     assert all(a.result in (ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED) for a in acks)
     assert np.all(np.isfinite(fleet.pos))
