@@ -560,7 +560,7 @@ class Vehicle:
         if p[0] == 1 or (p[4] == 0 and p[5] == 0):
             where = (float(f.pos[i, 0]), float(f.pos[i, 1]), float(f.pos[i, 2]))
         else:
-            where = self._location(p, frame if frame is not None else 0)
+            where = self._location(p, frame)
             if isinstance(where, str):
                 return DENIED, f"DO_SET_HOME: {where}"
             if math.hypot(where[0] - f.home[i, 0], where[1] - f.home[i, 1]) > 50_000:
@@ -814,8 +814,8 @@ class Vehicle:
                 self.set_mode(self.flavour.by_name(self.flavour.after_takeoff), "takeoff complete")
         if self.land_target is not None and math.hypot(
                 self.land_target[0] - f.pos[i, 0], self.land_target[1] - f.pos[i, 1]) < 0.5:
+            f.p_sp[i] = (self.land_target[0], self.land_target[1], f.pos[i, 2])
             self.land_target = None
-            f.p_sp[i] = f.pos[i]
             f.ctrl[i] = LAND
         if self.rtl_phase:
             self._rtl_step(now)
@@ -836,7 +836,8 @@ class Vehicle:
         if not self.armed or not ex.running:
             return
         f, i = self.fleet, self.i
-        if self.px4 and f.landed[i] and not self.auto_takeoff and not ex.complete:
+        if self.px4 and f.landed[i] and not self.auto_takeoff and not ex.started \
+                and not ex.complete:
             item = ex.items[ex.current] if ex.current < len(ex.items) else None
             if item is None or item.command != CMD_TAKEOFF:
                 # PX4 starts a mission without a take-off item by climbing to MIS_TAKEOFF_ALT

@@ -444,10 +444,14 @@ class Executor:
                 self.reached_at = None
                 if not self._start(item, now):
                     self._advance(reached=False)
+                    if self.complete:
+                        return
                     continue
             if not self._verify(item, now):
                 return
             self._advance(reached=item.command in NAV_COMMANDS)
+            if self.complete:
+                return
 
     def _advance(self, reached: bool) -> None:
         if reached:
