@@ -15,6 +15,7 @@ PX4's MavlinkMissionManager answer it:
             uploading, or a download while uploading).
   download  MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST(_INT) seq -> the item in the
             same form (an out-of-range seq: MISSION_COUNT again and MISSION_ACK ERROR).
+            An ArduPilot vehicle's count is at least 1: its home is always item 0.
   partial   MISSION_WRITE_PARTIAL_LIST start..end replaces (or appends) that range;
             MISSION_REQUEST_PARTIAL_LIST start..end (-1 = to the end) sends those items.
   clear     MISSION_CLEAR_ALL -> MISSION_ACK ACCEPTED.
@@ -301,6 +302,11 @@ class MissionProtocol:
             u.last_request = now
             self._send_request()
 
+    def count(self) -> int:
+        """Items a download sees: ArduPilot's mission always holds home as item 0."""
+        n = len(self.items)
+        return max(n, 1) if self.flavour == "ardupilot" else n
+
     def _request_list(self, msg, src, now: float) -> None:
         if not self._type_ok(msg, src, upload=False):
             return
@@ -308,7 +314,7 @@ class MissionProtocol:
             self._ack(src, msg, DENIED)
             return
         self.host.reply(src, mav.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), len(self.items), MISSION))
+            msg.get_srcSystem(), msg.get_srcComponent(), self.count(), MISSION))
 
     def item_for_download(self, seq: int) -> Item:
         if seq == 0 and self.flavour == "ardupilot":
@@ -322,9 +328,9 @@ class MissionProtocol:
             self._ack(src, msg, DENIED)
             return
         seq = int(msg.seq)
-        if not 0 <= seq < len(self.items):
+        if not 0 <= seq < self.count():
             self.host.reply(src, mav.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), len(self.items), MISSION))
+                msg.get_srcSystem(), msg.get_srcComponent(), self.count(), MISSION))
             self._ack(src, msg, ERROR)
             return
         self._send_item(src, msg, seq, msg.get_type() == "MISSION_REQUEST_INT")
@@ -338,7 +344,7 @@ class MissionProtocol:
         if not self._type_ok(msg, src, upload=False):
             return
         start, end = int(msg.start_index), int(msg.end_index)
-        n = len(self.items)
+        n = self.count()
         end = n - 1 if end == -1 else end
         if not 0 <= start <= end < n:
             self._ack(src, msg, ERROR)

@@ -124,7 +124,7 @@ def test_float_items_and_float_requests_round_trip():
 def test_each_refused_item_gets_its_mission_ack(bad, result):
     v, _ = vehicle()
     assert upload(v, [home_item(v), bad, item(2, M.WAYPOINT, north=3, z=3)]) == result
-    assert v.missions.upload is None and download(v)[1:] == []   # nothing was stored
+    assert v.missions.upload is None and len(download(v)) == 1   # only home: nothing stored
     assert any("rejected" in t for _, t in v.io.texts)
 
 
@@ -183,6 +183,7 @@ def test_clear_partial_write_and_partial_read():
     assert io.replies[-1][1].type == M.ACCEPTED and v.missions.items == []
     deliver(v, gcs(mav.MAVLink_mission_request_int_message(1, 1, 4, 0)))
     assert io.replies[-1][1].type == M.ERROR                       # out of range
+    assert [m.command for m in download(v)] == [M.WAYPOINT]        # home is always item 0
 
 
 def test_auto_needs_a_mission_and_a_takeoff_when_armed_on_the_ground():
