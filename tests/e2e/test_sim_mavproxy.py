@@ -1,8 +1,10 @@
-"""Unmodified MAVProxy connects, switches to GUIDED, arms, takes off and flies the emulator."""
+"""Unmodified MAVProxy flies the emulator: GUIDED take-off and velocity, parameters at connect,
+waypoint upload/download and an AUTO mission."""
 
 from __future__ import annotations
 
 import csv
+import math
 import shutil
 import subprocess
 import sys
@@ -88,3 +90,107 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     north = max(float(r["north"]) for r in rows)
     assert 1.8 < north < 3.5, north
     assert rows[-1]["mode"] == "LAND"
+
+
+class Proxy:
+    """MAVProxy on stdin/stdout with bounded waits on what it prints."""
+
+    def __init__(self, processes, url: str, cwd: Path) -> None:
+        self.proc = processes.start([sys.executable, MAVPROXY, f"--master={url}"],
+                                    stdin=subprocess.PIPE, cwd=cwd)
+        self.output: list[str] = []
+        self.times: list[float] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in iter(self.proc.stdout.readline, ""):
+            self.output.append(line)
+            self.times.append(time.monotonic())
+
+    def wait_for(self, text: str, timeout: float, after: int = 0) -> int:
+        """Index of the first line from `after` on that contains text."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for k in range(after, len(self.output)):
+                if text in self.output[k]:
+                    return k
+            time.sleep(0.1)
+        raise AssertionError(f"MAVProxy never printed {text!r}:\n{''.join(self.output)}")
+
+    def send(self, line: str) -> int:
+        """Send a command; returns the output index from which its answer comes."""
+        mark = len(self.output)
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return mark
+
+    def exit(self) -> None:
+        self.send("exit")
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def waypoint_file(path: Path, origin: dict, legs) -> Path:
+    """A QGC WPL 110 file: home, then (command, east, north, alt) items, relative altitude."""
+    from sim.geo import Origin
+
+    o = Origin(origin["lat"], origin["lon"], origin["alt"])
+    lines = ["QGC WPL 110", f"0\t1\t0\t16\t0\t0\t0\t0\t{o.lat:.8f}\t{o.lon:.8f}\t{o.alt:.2f}\t1"]
+    for seq, (command, east, north, alt) in enumerate(legs, start=1):
+        lat, lon, _ = o.to_global(east, north, 0.0)
+        if command == 22:
+            lat = lon = 0.0
+        lines.append(f"{seq}\t0\t3\t{command}\t0\t0\t0\t0\t{float(lat):.8f}\t{float(lon):.8f}"
+                     f"\t{alt:.2f}\t1")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_mavproxy_params_at_once_wp_load_list_and_auto(processes, tmp_path):
+    if not Path(MAVPROXY).exists():
+        pytest.skip("mavproxy.py not installed")
+    port = free_udp_port()
+    cfg = write_config(tmp_path / "sim.json", {"vehicles": [{"ports": {"client": port}}],
+                                               "local_base": 0, "gcs_port": 0})
+    run = tmp_path / "run"
+    sim = processes.start(emulator_command("--config", str(cfg), "--run-dir", str(run)),
+                          stderr=None)
+    info = read_ready(sim)
+    proxy = Proxy(processes, info["vehicles"][0]["url"], tmp_path)
+    online = proxy.wait_for("online system 1", 60)
+    received = proxy.wait_for("Received", 30)            # MAVFTP NAKed: PARAM protocol at once
+    assert proxy.times[received] - proxy.times[online] < 6.0, "parameter download was slow"
+    mark = proxy.send("param set WPNAV_SPEED 600")
+    time.sleep(1.0)
+    mark = proxy.send("param fetch WPNAV_SPEED")
+    proxy.wait_for("WPNAV_SPEED = 600", 10, mark)
+    legs = [(22, 0, 0, 5.0), (16, 0, 12, 5.0), (16, 8, 12, 7.0), (21, 8, 12, 0.0)]
+    mission = waypoint_file(tmp_path / "square.txt", info["origin"], legs)
+    mark = proxy.send(f"wp load {mission}")
+    proxy.wait_for("Sent all 5 waypoints", 20, mark)
+    mark = proxy.send("wp list")
+    proxy.wait_for("Requesting 5 waypoints", 10, mark)
+    proxy.wait_for("Saved 5 waypoints", 10, mark)
+    listed = [line for line in proxy.output[mark:] if line.startswith(("16 3", "22 3", "21 3"))]
+    assert [int(line.split()[0]) for line in listed] == [22, 16, 16, 21], listed
+    proxy.send("mode guided")
+    proxy.wait_for("GUIDED", 10)
+    proxy.send("arm throttle")
+    proxy.wait_for("ARMED", 10)
+    t_auto = time.time()
+    proxy.send("mode auto")
+    row = wait_truth(run, lambda r: float(r["time_unix"]) > t_auto + 1 and r["armed"] == "0"
+                     and r["mode"] == "AUTO", 90)
+    assert abs(float(row["east"]) - 8) < 0.6 and abs(float(row["north"]) - 12) < 0.6
+    proxy.exit()
+    sim.terminate()
+    assert sim.wait(timeout=15) == 0
+    assert not any("fence present" in line or "fence enabled" in line
+                   for line in proxy.output), "MAVProxy saw a geofence that does not exist"
+    rows = [r for r in read_truth(run) if float(r["time_unix"]) > t_auto]
+    path = [(float(r["east"]), float(r["north"]), float(r["up"])) for r in rows]
+    for waypoint in ((0.0, 12.0, 5.0), (8.0, 12.0, 7.0)):
+        assert min(math.dist(p, waypoint) for p in path) < 2.0, waypoint
+    assert max(p[2] for p in path) < 7.5                  # WPNAV_SPEED 600: no overshoot
