@@ -34,8 +34,8 @@ from sim.config import Faults
 from sim.errors import SimError
 
 MAX_PEERS = 4
-READ_BUDGET = 128    # datagrams per socket per tick (12 800/s at 100 Hz)
-SOURCE_BUDGET = 16   # frames per sending address per tick (1 600/s at 100 Hz)
+READ_BUDGET = 32     # datagrams per socket per tick (3 200/s at 100 Hz)
+SOURCE_BUDGET = 8    # frames per sending address per tick (800/s at 100 Hz)
 STX_V1, STX_V2 = 0xFE, 0xFD
 
 

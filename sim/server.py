@@ -574,8 +574,10 @@ class Emulator:
         if verb == "stats":
             drops = kernel_drops()
             rx = [self.rx_counters(row, drops) for row in range(self.n)]
+            stats = dict(self.stats)
+            self.stats["max_tick_gap"] = 0.0  # the longest gap since the previous `stats`
             return {"ok": True, "uptime": time.monotonic() - self.start_mono,
-                    "tick_rate": self.cfg.tick_rate, **self.stats,
+                    "tick_rate": self.cfg.tick_rate, **stats,
                     "errors": self.errors, "delay_queue": len(self.delays),
                     "rx": {key: sum(r[key] for r in rx) for key in rx[0]} if rx else {},
                     "seconds": {k: round(v, 4) for k, v in self.prof.items()},
