@@ -341,3 +341,113 @@ def test_gcs_link_sees_every_vehicle_and_each_command_runs_once(processes, tmp_p
     assert [s["armed"] for s in status] == [False, False, True]
     assert status[0]["foreign_ignored"] >= 2 and status[1]["foreign_ignored"] >= 1
     stop(proc)
+
+
+def param(c: Client, name: str, timeout: float = 5.0):
+    c.m.mav.param_request_read_send(c.sysid, 1, name.encode(), -1)
+    return c.wait("PARAM_VALUE", timeout, lambda p: p.param_id == name)
+
+
+def test_a_parameter_set_before_a_restart_is_there_after_it(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    assert param(c, "GUID_TIMEOUT").param_value == 3.0
+    c.m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 5.0, 9)
+    assert c.wait("PARAM_VALUE", 5, lambda p: p.param_id == "GUID_TIMEOUT").param_value == 5.0
+    c.m.close()
+    stop(proc)
+    saved = tmp_path / "run" / "sim-state" / "ardupilot-vehicle-1.json"
+    assert json.loads(saved.read_text())["params"] == {"GUID_TIMEOUT": 5.0}
+    proc, info = start(processes, tmp_path)                         # same run directory
+    c = Client(info["vehicles"][0]["url"])
+    assert param(c, "GUID_TIMEOUT").param_value == 5.0
+    frame = param(c, "FRAME_CLASS")
+    assert frame.param_type == 2 and frame.param_value == 1.0        # INT8, as Copter declares
+    c.m.close()
+    stop(proc)
+    other = tmp_path / "elsewhere"                                   # --state-dir moves it
+    proc, info = start(processes, tmp_path, extra=("--state-dir", str(other)))
+    c = Client(info["vehicles"][0]["url"])
+    assert param(c, "GUID_TIMEOUT").param_value == 3.0
+    stop(proc)
+
+
+def test_replies_go_to_the_client_that_asked_in_its_mavlink_version(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    a = Client(info["vehicles"][0]["url"])                           # listens on the client port
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)            # a second client, udpout
+    b.bind(("127.0.0.1", 0))
+    b.settimeout(0.2)
+    vehicle = ("127.0.0.1", info["vehicles"][0]["vehicle_port"])
+    enc = mavutil.mavlink.MAVLink(None, 250, 1)
+    parser = mavutil.mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    takeoff = enc.command_long_encode(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 3)  # refused: disarmed
+    b.sendto(takeoff.pack(enc, force_mavlink1=True), vehicle)
+    got, deadline = [], time.monotonic() + 5
+    while time.monotonic() < deadline and not any(m.get_type() == "COMMAND_ACK" for _, m in got):
+        try:
+            data = b.recv(65535)
+        except TimeoutError:
+            continue
+        got += [(data[0], m) for m in parser.parse_buffer(data) or []]
+    acks = [(stx, m) for stx, m in got if m.get_type() == "COMMAND_ACK"]
+    assert acks and acks[0][0] == 0xFE and acks[0][1].result == FAILED   # MAVLink 1, to b
+    assert a.wait("STATUSTEXT", 3, lambda t: "Takeoff" in t.text) is not None  # all hear why
+    assert a.wait("COMMAND_ACK", 1.5) is None                        # a did not ask
+    b.close()
+    stop(proc)
+
+
+def test_sys_status_ftp_and_statustext_are_truthful(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    s = c.wait("SYS_STATUS", 3)
+    geofence, gps, prearm, position_control = 0x100000, 0x20, 0x10000000, 0x4000
+    assert not s.onboard_control_sensors_present & geofence
+    assert s.onboard_control_sensors_present & gps and s.onboard_control_sensors_health & prearm
+    assert not s.onboard_control_sensors_enabled & position_control   # disarmed
+    assert c.command(176, 1, 4) == ACCEPTED and c.command(400, 1) == ACCEPTED
+    assert c.m.messages["STATUSTEXT"].text.startswith("Arming motors")  # sent before the ACK
+    s = c.wait("SYS_STATUS", 3, lambda m: m.onboard_control_sensors_enabled & position_control)
+    assert s is not None
+    payload = [0] * 251
+    payload[3], payload[4] = 4, 12                                   # OpenFileRO
+    payload[12:24] = list(b"@PARAM/param")
+    t0 = time.monotonic()
+    c.m.mav.file_transfer_protocol_send(0, 1, 1, payload)
+    nak = c.wait("FILE_TRANSFER_PROTOCOL", 3)
+    assert nak is not None and nak.payload[3] == 129 and time.monotonic() - t0 < 1.0
+    assert c.command(207, 1) == UNSUPPORTED                          # no fence to enable
+    stop(proc)
+
+
+def test_global_int_and_acceleration_setpoints_fly(processes, tmp_path):
+    proc, info = start(processes, tmp_path)
+    c = Client(info["vehicles"][0]["url"])
+    assert c.command(176, 1, 4) == ACCEPTED and c.command(400, 1) == ACCEPTED
+    assert c.command(22, 0, 0, 0, 0, 0, 0, 3) == ACCEPTED
+    assert c.wait("LOCAL_POSITION_NED", 10, lambda m: m.z < -2.9) is not None
+    home = info["vehicles"][0]["home"]
+    from sim.geo import Origin
+
+    o = info["origin"]
+    lat, lon, _ = Origin(o["lat"], o["lon"], o["alt"]).to_global(home["east"] + 6.0,
+                                                                  home["north"] + 4.0, 0.0)
+    c.m.mav.set_position_target_global_int_send(0, 1, 1, 6, 0x0DF8, int(round(lat * 1e7)),
+                                                int(round(lon * 1e7)), 5.0, 0, 0, 0, 0, 0, 0,
+                                                0, 0)
+    there = c.wait("LOCAL_POSITION_NED", 20, lambda m: abs(m.x - 4) < 0.1 and abs(m.y - 6) < 0.1
+                   and abs(m.z + 5) < 0.1)
+    assert there is not None
+    for _ in range(10):                                              # 1 m/s^2 east for 1 s
+        c.m.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0C3F, 0, 0, 0, 0, 0, 0,
+                                                   0, 1.0, 0, 0, 0)
+        time.sleep(0.1)
+    moving = c.wait("LOCAL_POSITION_NED", 3, lambda m: m.vy > 0.5)
+    assert moving is not None
+    stop(proc)
+    with open(tmp_path / "run" / "setpoints.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert rows[0]["applied"] == "1" and rows[0]["detail"] == "position"
+    assert {r["detail"] for r in rows[1:]} == {"acceleration"}

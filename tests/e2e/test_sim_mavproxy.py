@@ -194,3 +194,30 @@ def test_mavproxy_params_at_once_wp_load_list_and_auto(processes, tmp_path):
     for waypoint in ((0.0, 12.0, 5.0), (8.0, 12.0, 7.0)):
         assert min(math.dist(p, waypoint) for p in path) < 2.0, waypoint
     assert max(p[2] for p in path) < 7.5                  # WPNAV_SPEED 600: no overshoot
+
+
+def test_mavproxy_takeoff_on_px4_climbs_to_the_minimum(processes, tmp_path):
+    if not Path(MAVPROXY).exists():
+        pytest.skip("mavproxy.py not installed")
+    port = free_udp_port()
+    cfg = write_config(tmp_path / "sim.json", {"vehicles": [{"ports": {"client": port}}],
+                                               "local_base": 0, "gcs_port": 0,
+                                               "flavour": "px4"})
+    run = tmp_path / "run"
+    sim = processes.start(emulator_command("--config", str(cfg), "--run-dir", str(run)),
+                          stderr=None)
+    info = read_ready(sim)
+    proxy = Proxy(processes, info["vehicles"][0]["url"], tmp_path)
+    proxy.wait_for("online system 1", 60)
+    proxy.wait_for("Received", 30)
+    proxy.send("arm throttle")
+    proxy.wait_for("ARMED", 10)
+    mark = proxy.send("takeoff 5")       # p7 = 5: below home AMSL, so PX4's minimum applies
+    proxy.wait_for("Using minimum takeoff altitude: 2.50 m", 10, mark)
+    row = wait_truth(run, lambda r: float(r["up"]) > 2.4, 30)
+    assert row["mode"] in ("AUTO.TAKEOFF", "AUTO.LOITER")
+    time.sleep(2.0)
+    proxy.exit()
+    sim.terminate()
+    assert sim.wait(timeout=15) == 0
+    assert max(float(r["up"]) for r in read_truth(run)) < 2.7
