@@ -15,8 +15,8 @@ Receiving is budgeted per tick, so that a flood on one socket costs only that so
             handed on (an address's first datagram of a tick always is); a flooding address's
             surplus is dropped unparsed and counted, while the frames of other clients on the
             same socket are still read and acted on.
-A socket that used its read budget leaves the selector until the next tick (the caller calls
-new_tick()), so a flood never turns the event loop into a busy loop.
+A socket that used its read budget leaves the selector until the next tick, so a flood never
+turns the event loop into a busy loop.
 """
 
 from __future__ import annotations
@@ -112,6 +112,7 @@ class Endpoint:
         self.malformed = 0         # datagrams that were not whole frames (or failed the CRC)
         self.over_budget = 0       # frames dropped unparsed: their sender was over its budget
         self.throttled_ticks = 0   # ticks in which the socket used its whole read budget
+        self.tick = -1             # the tick the budgets below belong to
         self.budget = READ_BUDGET
         self.per_source: dict = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -185,18 +186,16 @@ class Endpoint:
                 pass
 
     # -- receiving -------------------------------------------------------------------------
-    def new_tick(self) -> None:
-        """Start the next tick's budgets."""
-        if self.budget <= 0:
-            self.throttled_ticks += 1
-        self.budget = READ_BUDGET
-        if self.per_source:
-            self.per_source = {}
-
-    def receive(self, handle) -> bool:
-        """Read waiting datagrams within this tick's budget; hand each decoded message to
+    def receive(self, handle, tick: int) -> bool:
+        """Read waiting datagrams within tick `tick`'s budget; hand each decoded message to
         handle(msg, Source). False when the read budget is used up (the caller stops polling
-        this socket until new_tick())."""
+        this socket until the next tick). Budgets start afresh when `tick` changes, so only
+        the sockets that receive cost anything per tick."""
+        if tick != self.tick:
+            self.tick = tick
+            self.budget = READ_BUDGET
+            if self.per_source:
+                self.per_source = {}
         recvfrom = self.sock.recvfrom
         while self.budget > 0:
             try:
@@ -229,6 +228,7 @@ class Endpoint:
                     self.delays.push(time.monotonic() + delay, self._deliver, data, addr, handle)
                     continue
             self._deliver(data, addr, handle)
+        self.throttled_ticks += 1
         return False
 
     def _deliver(self, data: bytes, addr, handle) -> None:

@@ -251,7 +251,7 @@ class Emulator:
             ep = key.data
             if ep is None:
                 self._control()
-            elif not ep.receive(self._dispatch):
+            elif not ep.receive(self._dispatch, self.stats["ticks"]):
                 self.selector.unregister(ep.sock)
                 self.throttled.append(ep)
 
@@ -311,13 +311,11 @@ class Emulator:
         self.stats["ticks"] += 1
 
     def _new_receive_budgets(self) -> None:
+        """Sockets that used their budget are polled again (their budgets restart with the
+        tick number, sim.link.Endpoint.receive)."""
         for ep in self.throttled:
             self.selector.register(ep.sock, selectors.EVENT_READ, ep)
         self.throttled = []
-        for link in self.endpoints:
-            for ep in link:
-                if ep is not None:
-                    ep.new_tick()
 
     def _every_second(self) -> None:
         """Flush the records, save changed parameters, refresh the link error counters."""
