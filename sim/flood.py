@@ -34,6 +34,16 @@ LPN_ID, ACK_ID = 32, 77
 
 
 # -- the sender ------------------------------------------------------------------------------
+def lower_priority() -> None:
+    """Run below the emulator: niceness 10 and, since niceness ranks threads only inside one
+    session's autogroup, the autogroup's too (best effort; needs its own session)."""
+    os.nice(10)
+    try:
+        Path("/proc/self/autogroup").write_text("10")
+    except OSError:
+        pass
+
+
 def payloads(kind: str, sysid: int, count: int = 512) -> list[bytes]:
     rng = random.Random(1)
     if kind == "random":
@@ -196,11 +206,12 @@ def run(vehicles: int = 4, rate: float = 10000.0, seconds: float = 5.0,
             sender = None
             if kind is not None:
                 # the sender stands in for another host: on this one it must not take the
-                # emulator's CPU (it runs niced), only its socket's attention
+                # emulator's CPU, only its socket's attention (a lower priority, own session)
                 sender = subprocess.Popen(
                     [sys.executable, "-m", "sim.flood", "send", "--port", str(port), "--rate",
                      str(rate), "--seconds", str(length + 0.5), "--kind", kind],
-                    stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(10))
+                    stdout=subprocess.PIPE, text=True, start_new_session=True,
+                    preexec_fn=lower_priority)
                 senders.append(sender)
                 counter.pump(time.monotonic() + 0.1)
                 if sender.stdout.readline().strip() != "go":
@@ -226,9 +237,11 @@ def run(vehicles: int = 4, rate: float = 10000.0, seconds: float = 5.0,
                     "skipped_steps": s1["skipped_steps"] - s0["skipped_steps"],
                     "late_ticks": s1["late_ticks"] - s0["late_ticks"],
                     "ticks_per_s": (s1["ticks"] - s0["ticks"]) / (w1 - w0),
+                    "ticks": s1["ticks"] - s0["ticks"],
                     "max_tick_gap": s1["max_tick_gap"],
                     "vehicle1_rx": {k: v1[k] - v0[k] for k in v1},
                     "cpu_percent": 100.0 * busy / (w1 - w0),
+                    "sys_percent": 100.0 * (cpu1.system - cpu0.system) / (w1 - w0),
                     "rss_growth_mb": (ps.memory_info().rss - rss0) / 2**20,
                     "delay_queue": s1["delay_queue"], "errors": s1["errors"]}
 
@@ -236,7 +249,7 @@ def run(vehicles: int = 4, rate: float = 10000.0, seconds: float = 5.0,
                   "baseline": phase("baseline", baseline, None)}
         for kind in kinds:
             result[kind] = phase(kind, seconds, kind)
-            counter.pump(time.monotonic() + 1.0)      # let the kernel buffer drain
+            counter.pump(time.monotonic() + 2.0)      # let the kernel buffer drain
         result["after"] = phase("after", baseline, None)
         result["rss_mb"] = ps.memory_info().rss / 2**20
         return result
@@ -267,7 +280,7 @@ def report(r: dict, out=None) -> None:
     print(f"{'phase':<9} {'sent/s':>7} {'LPN Hz v1':>9} {'v2..N min':>9} {'(% base)':>8} "
           f"{'frames/s v1':>11} {'v2..N min':>9} {'skipped':>7} {'late':>5} {'gap ms':>6} "
           f"{'read':>6} {'malf':>6} {'overbud':>7} {'kdrop':>6} {'acks':>4} {'CPU%':>5} "
-          f"{'dRSS MB':>7} {'ticks/s':>7}", file=out)
+          f"{'(sys)':>5} {'dRSS MB':>7} {'ticks/s':>7}", file=out)
     for key in ("baseline", *[k for k in ("random", "command") if k in r], "after"):
         p = r[key]
         others = range(1, n)
@@ -280,7 +293,7 @@ def report(r: dict, out=None) -> None:
               f"{pct:>7.1f}% {fr1:>11.1f} {fr_min:>9.1f} {p['skipped_steps']:>7} "
               f"{p['late_ticks']:>5} {1000 * p['max_tick_gap']:>6.1f} {rx['datagrams']:>6} "
               f"{rx['malformed']:>6} {rx['over_budget']:>7} {rx['kernel_drops']:>6} "
-              f"{p['acks_to_own_client']:>4} {p['cpu_percent']:>5.1f} "
+              f"{p['acks_to_own_client']:>4} {p['cpu_percent']:>5.1f} {p['sys_percent']:>5.1f} "
               f"{p['rss_growth_mb']:>7.1f} {p['ticks_per_s']:>7.1f}", file=out)
 
 

@@ -16,7 +16,9 @@ Receiving is budgeted per tick, so that a flood on one socket costs only that so
             surplus is dropped unparsed and counted, while the frames of other clients on the
             same socket are still read and acted on.
 A socket that used its read budget leaves the selector until the next tick, so a flood never
-turns the event loop into a busy loop.
+turns the event loop into a busy loop; while it keeps doing so (`flooding`), its budget is
+FLOOD_BUDGET, and the loop does not read it at all when a tick is due (sim/server.py): the
+physics and everyone's telemetry come before a flood.
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ from sim.errors import SimError
 
 MAX_PEERS = 4
 READ_BUDGET = 32     # datagrams per socket per tick (3 200/s at 100 Hz)
+FLOOD_BUDGET = 4     # ... for a socket that used its whole budget in the previous tick
 SOURCE_BUDGET = 8    # frames per sending address per tick (800/s at 100 Hz)
+RCVBUF = 1 << 18     # bytes (the kernel doubles it): ~500 small datagrams
 STX_V1, STX_V2 = 0xFE, 0xFD
 
 
@@ -113,6 +117,8 @@ class Endpoint:
         self.over_budget = 0       # frames dropped unparsed: their sender was over its budget
         self.throttled_ticks = 0   # ticks in which the socket used its whole read budget
         self.tick = -1             # the tick the budgets below belong to
+        self.exhausted_at = -2     # the last tick in which the read budget ran out
+        self.flooding = False      # ... which was the previous tick
         self.budget = READ_BUDGET
         self.per_source: dict = {}
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -130,7 +136,9 @@ class Endpoint:
                            "choose another port") from None
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        # a client's bursts are tens of datagrams; a small buffer bounds what a flood leaves
+        # queued (and so how late the vehicle's own client is served after it)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
         self.local_port = self.sock.getsockname()[1]
         self.parser = self._new_parser()
         self.sendto = self.sock.sendto
@@ -193,7 +201,8 @@ class Endpoint:
         the sockets that receive cost anything per tick."""
         if tick != self.tick:
             self.tick = tick
-            self.budget = READ_BUDGET
+            self.flooding = self.exhausted_at == tick - 1
+            self.budget = FLOOD_BUDGET if self.flooding else READ_BUDGET
             if self.per_source:
                 self.per_source = {}
         recvfrom = self.sock.recvfrom
@@ -229,6 +238,7 @@ class Endpoint:
                     continue
             self._deliver(data, addr, handle)
         self.throttled_ticks += 1
+        self.exhausted_at = tick
         return False
 
     def _deliver(self, data: bytes, addr, handle) -> None:

@@ -234,7 +234,7 @@ class Emulator:
                 ready = self.selector.select(max(0.0, wake - now))
             t1 = clock()
             prof["idle"] += t1 - t0
-            self._receive(ready)
+            self._receive(ready, late=time.monotonic() >= self.next_tick)
             now = time.monotonic()
             self.delays.run_due(now)
             prof["receive"] += clock() - t1
@@ -244,14 +244,17 @@ class Emulator:
             if now >= end:
                 break
 
-    def _receive(self, ready) -> None:
+    def _receive(self, ready, late: bool) -> None:
         """Read the ready sockets within their budgets; a socket that used its budget leaves
-        the selector until the next tick."""
+        the selector until the next tick. When a tick is due (`late`), a socket that is being
+        flooded waits for the next tick unread: the tick comes first."""
+        tick = self.stats["ticks"]
         for key, _ in ready:
             ep = key.data
             if ep is None:
                 self._control()
-            elif not ep.receive(self._dispatch, self.stats["ticks"]):
+            elif (late and ep.flooding and ep.tick == tick) or not ep.receive(self._dispatch,
+                                                                               tick):
                 self.selector.unregister(ep.sock)
                 self.throttled.append(ep)
 
@@ -389,6 +392,8 @@ class Emulator:
                     ep.sendto(frame if isinstance(frame, bytes) else b"".join(frame), ep.remote)
                 except OSError:
                     pass  # UDP may drop (ECONNREFUSED, full buffer): so do we
+            elif ep.alive and not ep.faulty and ep.tlog is None:  # only extra peers
+                ep.send(frame if isinstance(frame, bytes) else b"".join(frame))
             elif isinstance(frame, bytes):
                 ep.send(frame)
             else:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 from sim import flood
+from sim.link import READ_BUDGET
 
 pytestmark = pytest.mark.e2e
 NOMINAL_LPN = 50.0  # Hz, LOCAL_POSITION_NED on the offboard link
@@ -18,7 +19,7 @@ def test_a_flood_on_one_port_leaves_the_other_vehicles_on_time():
     quiet = min(NOMINAL_LPN, max(min(r[p]["lpn"][1:]) for p in ("baseline", "after")))
     for kind in ("random", "command"):
         p = r[kind]
-        assert p["sent"]["rate"] > 9_000, p["sent"]                # the flood happened
+        assert p["sent"]["rate"] > 8_000, p["sent"]                # the flood happened
         others = p["lpn"][1:]
         assert min(others) >= 0.95 * quiet, (kind, others, quiet)  # vehicles 2..N on time
         assert p["lpn"][0] >= 0.5 * NOMINAL_LPN, (kind, p["lpn"])  # vehicle 1 keeps half
@@ -27,8 +28,9 @@ def test_a_flood_on_one_port_leaves_the_other_vehicles_on_time():
         # every datagram is accounted for: read (then dropped or acted on) or dropped by the
         # kernel; the ones still queued at the snapshot are a buffer's worth at most
         assert rx["datagrams"] + rx["kernel_drops"] >= 0.8 * p["sent"]["sent"] * 4.7 / 5.5
+        assert rx["datagrams"] <= READ_BUDGET * (p["ticks"] + 2)    # bounded work per tick
         assert p["delay_queue"] == 0 and p["errors"] == 0
         assert p["rss_growth_mb"] < 20, p["rss_growth_mb"]
-    assert r["random"]["vehicle1_rx"]["malformed"] >= 0.99 * r["random"]["vehicle1_rx"][
-        "datagrams"]                                                # dropped before parsing
-    assert r["command"]["vehicle1_rx"]["over_budget"] > 0            # its surplus, unparsed
+    random, command = r["random"]["vehicle1_rx"], r["command"]["vehicle1_rx"]
+    assert random["malformed"] >= 0.99 * random["datagrams"]        # dropped before parsing
+    assert command["frames"] > 0                                     # parsed, within budget

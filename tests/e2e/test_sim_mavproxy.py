@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.testing import emulator_command, read_ready, read_truth, write_config
+from sim.testing import control, emulator_command, read_ready, read_truth, write_config
 from tests.helpers import free_udp_port
 
 pytestmark = pytest.mark.e2e
@@ -161,7 +161,9 @@ def test_mavproxy_params_at_once_wp_load_list_and_auto(processes, tmp_path):
     proxy = Proxy(processes, info["vehicles"][0]["url"], tmp_path)
     online = proxy.wait_for("online system 1", 60)
     received = proxy.wait_for("Received", 30)            # MAVFTP NAKed: PARAM protocol at once
-    assert proxy.times[received] - proxy.times[online] < 6.0, "parameter download was slow"
+    took = proxy.times[received] - proxy.times[online]
+    print(f"MAVProxy: parameters {took:.2f} s after 'online system 1'")
+    assert took < 6.0, "parameter download was slow"
     mark = proxy.send("param set WPNAV_SPEED 600")
     time.sleep(1.0)
     mark = proxy.send("param fetch WPNAV_SPEED")
@@ -184,6 +186,9 @@ def test_mavproxy_params_at_once_wp_load_list_and_auto(processes, tmp_path):
     row = wait_truth(run, lambda r: float(r["time_unix"]) > t_auto + 1 and r["armed"] == "0"
                      and r["mode"] == "AUTO", 90)
     assert abs(float(row["east"]) - 8) < 0.6 and abs(float(row["north"]) - 12) < 0.6
+    rx = control(info["control"], "status")["vehicles"][0]["rx"]
+    print("rx", rx)
+    assert rx["over_budget"] == 0 and rx["malformed"] == 0, rx    # MAVProxy is never throttled
     proxy.exit()
     sim.terminate()
     assert sim.wait(timeout=15) == 0

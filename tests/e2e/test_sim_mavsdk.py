@@ -10,7 +10,7 @@ import textwrap
 
 import pytest
 
-from sim.testing import emulator_command, read_ready, read_truth, write_config
+from sim.testing import control, emulator_command, read_ready, read_truth, write_config
 from tests.helpers import free_udp_port
 
 pytestmark = pytest.mark.e2e
@@ -185,6 +185,9 @@ def test_mavsdk_mission_raw_goto_and_typed_params(processes, tmp_path):
     assert client.returncode == 0 and "done" in out, out
     assert "FRAME_CLASS 1" in out and "SYSID_THISMAV 1" in out and "WPNAV_SPEED 500.0" in out
     assert "mission equal 5" in out
+    rx = control(info["control"], "status")["vehicles"][0]["rx"]
+    print("rx", rx)
+    assert rx["over_budget"] == 0 and rx["malformed"] == 0, rx    # MAVSDK is never throttled
     sim.terminate()
     assert sim.wait(timeout=15) == 0
     rows = read_truth(tmp_path / "run")
