@@ -11,10 +11,9 @@ Receiving is budgeted per tick, so that a flood on one socket costs only that so
             buffer, which drops what does not fit; the kernel's count is read at `stats`);
   shape     a datagram must be whole MAVLink frames end to end (what every MAVLink-over-UDP
             sender writes), checked from the headers alone, before anything is parsed;
-  parse     at most SOURCE_BUDGET frames per tick from each sending address are parsed and
-            handed on (an address's first datagram of a tick always is); a flooding address's
-            surplus is dropped unparsed and counted, while the frames of other clients on the
-            same socket are still read and acted on.
+  parse     each sending address has a token bucket (SOURCE_RATE frames a tick, bursts up to
+            SOURCE_BURST): a flooding address's surplus is dropped unparsed and counted, while the
+            frames of other clients on the same socket are still read and acted on.
 A socket that used its read budget leaves the selector until the next tick, so a flood never
 turns the event loop into a busy loop; while it keeps doing so (`flooding`), its budget is
 FLOOD_BUDGET, and the loop does not read it at all when a tick is due (sim/server.py): the
@@ -38,7 +37,9 @@ from sim.errors import SimError
 MAX_PEERS = 4
 READ_BUDGET = 32     # datagrams per socket per tick (3 200/s at 100 Hz)
 FLOOD_BUDGET = 4     # ... for a socket that used its whole budget in the previous tick
-SOURCE_BUDGET = 8    # frames per sending address per tick (800/s at 100 Hz)
+SOURCE_RATE = 8      # frames per sending address per tick (800/s at 100 Hz) ...
+SOURCE_BURST = 64    # ... with bursts up to this many (a client's connect burst, a download)
+MAX_SOURCES = 64     # addresses tracked per socket (past that the table starts afresh)
 RCVBUF = 1 << 18     # bytes (the kernel doubles it): ~500 small datagrams
 STX_V1, STX_V2 = 0xFE, 0xFD
 
@@ -120,7 +121,7 @@ class Endpoint:
         self.exhausted_at = -2     # the last tick in which the read budget ran out
         self.flooding = False      # ... which was the previous tick
         self.budget = READ_BUDGET
-        self.per_source: dict = {}
+        self.sources: dict = {}    # address -> (tokens, tick they were counted at)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # no SO_REUSEADDR: a port that anyone (even a pymavlink udpin socket) holds is a collision
         try:
@@ -203,8 +204,6 @@ class Endpoint:
             self.tick = tick
             self.flooding = self.exhausted_at == tick - 1
             self.budget = FLOOD_BUDGET if self.flooding else READ_BUDGET
-            if self.per_source:
-                self.per_source = {}
         recvfrom = self.sock.recvfrom
         while self.budget > 0:
             try:
@@ -223,11 +222,15 @@ class Endpoint:
             if not frames:
                 self.malformed += 1
                 continue
-            used = self.per_source.get(addr, 0)
-            if used and used + frames > SOURCE_BUDGET:
+            tokens, at = self.sources.get(addr, (SOURCE_BURST, tick))
+            tokens = min(SOURCE_BURST, tokens + (tick - at) * SOURCE_RATE)
+            if tokens < frames:
                 self.over_budget += frames
+                self.sources[addr] = (tokens, tick)
                 continue
-            self.per_source[addr] = used + frames
+            if len(self.sources) >= MAX_SOURCES and addr not in self.sources:
+                self.sources = {}
+            self.sources[addr] = (tokens - frames, tick)
             if self.faulty:
                 f = self.faults
                 if f.loss_in and self.rng.random() < f.loss_in:
