@@ -8,20 +8,21 @@ with R = 6378137 m and angles in radians.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
+
+from swarmctl.schema import setting, settings
 
 EARTH_RADIUS = 6378137.0
 
 
-@dataclass(frozen=True)
+@settings
 class Origin:
     """The shared local origin: latitude, longitude (degrees), altitude AMSL (metres)."""
 
-    lat: float = 47.397742
-    lon: float = 8.545594
-    alt: float = 488.0
+    lat: float = setting(47.397742, ge=-89, le=89, units="deg", doc="latitude")
+    lon: float = setting(8.545594, ge=-180, le=180, units="deg", doc="longitude")
+    alt: float = setting(488.0, ge=-500, le=9000, units="m", doc="altitude above mean sea level")
 
     def to_global(self, east, north, up):
         """ENU metres -> (lat deg, lon deg, alt m); works on scalars and numpy arrays."""

@@ -83,7 +83,7 @@ class Emulator:
         self.start_unix = time.time()
         self.records = Records(run_dir, self.start_unix, self.start_mono)
         homes = np.array([v.home for v in cfg.vehicles], float)
-        self.fleet = Fleet(homes, np.array([v.yaw_deg for v in cfg.vehicles]),
+        self.fleet = Fleet(homes, np.array([v.yaw for v in cfg.vehicles]),
                            np.array([v.faults.wind for v in cfg.vehicles], float))
         self.state = AutopilotState(n, self.flavour.autopilot, homes)
         noise = np.array([v.faults.position_noise for v in cfg.vehicles])
