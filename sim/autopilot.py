@@ -1,5 +1,5 @@
 """The autopilot of one vehicle at the message level: commands, modes, setpoints, missions,
-parameters, failsafes.
+parameters, failsafes, MAVLink 2 signing.
 
 It owns no physics: it writes what the controller tracks into the shared Fleet arrays (row i)
 and answers every command addressed to it with a truthful COMMAND_ACK, as the real flavour does.
@@ -22,6 +22,7 @@ from sim import setpoints
 from sim.flavours import Flavour, Mode
 from sim.mission import Executor, Item, MissionProtocol
 from sim.physics import ACC, IDLE, LAND, POS, VEL, YAW_RATE_MAX
+from sim.signing import VehicleSigning, Verdict
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 FORCE_DISARM = 21196
@@ -36,6 +37,14 @@ FRAMES_AMSL, FRAMES_RELATIVE = (0, 5), (3, 6, 10, 11)  # terrain frames: ground 
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ACK = 129, 7, 128
 FTP_TERMINATE, FTP_RESET = 1, 2
 BOOT_TEXT_AFTER = 1.0  # s after start: the estimator "converges" and says so
+LAND_PAUSE = 4.0  # s a failsafe LAND holds before descending (Copter's land_with_pause)
+MAV_TYPE_GCS = 6
+# ArduPilot FS_OPTIONS bits (Copter FailsafeOption) and the GCS-failsafe actions (FS_GCS_ENABLE)
+FS_GCS_CONTINUE_IF_AUTO, FS_CONTINUE_IF_LANDING, FS_GCS_CONTINUE_IF_PILOT = 2, 8, 16
+# Copter modes that are not "autopilot" (Mode::is_autopilot false): a pilot flies them
+PILOT_MODES = frozenset({"STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "BRAKE"})
+# PX4 COM_DLL_EXCEPT bits: the modes whose behaviour ignores a GCS loss
+PX4_DLL_EXCEPT = {"auto": 1, "hold": 2, "guided": 4}
 
 
 class AutopilotState:
@@ -61,7 +70,8 @@ class Vehicle:
     """Vehicle i (0-based row) with MAVLink sysid `sysid`."""
 
     def __init__(self, i: int, sysid: int, flavour: Flavour, fleet, state: AutopilotState,
-                 origin, io, param_overrides: dict[str, float], state_file=None) -> None:
+                 origin, io, param_overrides: dict[str, float], state_file=None,
+                 signing_key: bytes | None = None) -> None:
         self.i, self.sysid, self.flavour = i, sysid, flavour
         self.px4 = flavour.name == "px4"
         self.fleet, self.state, self.origin, self.io = fleet, state, origin, io
@@ -79,6 +89,12 @@ class Vehicle:
         self.auto_takeoff = False      # PX4: the climb a mission starts with when landed
         self.speed_override: float | None = None
         self.alive = True
+        self.crashed = False           # a collision ended the flight: motors off, nothing runs
+        self.signing = VehicleSigning(signing_key)
+        self.verdict: Verdict | None = None  # of the frame the gate let through last
+        self.gcs_seen = 0.0            # monotonic time of the ground station's last heartbeat
+        self.gcs_failsafe = False
+        self.land_pause_until = 0.0    # a failsafe LAND holds until then, then descends
         self.setpoints_applied = 0
         self.setpoints_ignored = 0
         self.missions = MissionProtocol(self, flavour.name)
@@ -136,6 +152,7 @@ class Vehicle:
         f.taking_off[i] = mode.behaviour == "takeoff" and f.taking_off[i]
         self.rtl_phase = 0
         self.land_target = None
+        self.land_pause_until = 0.0
         self.auto_takeoff = False
         self.speed_override = None
         f.yaw_rate_max[i] = YAW_RATE_MAX
@@ -188,17 +205,25 @@ class Vehicle:
         """The one place that decides whether a frame reaching this vehicle's socket is for it:
         None to accept, else the reason it is dropped. A message for another sysid is not this
         vehicle's, even on the shared GCS port (each vehicle acts on its own copy); broadcast
-        (target_system 0) is for the receiving vehicle."""
+        (target_system 0) is for the receiving vehicle. With a signing key only frames signed
+        with it and newer than the last of their stream pass (sim/signing.py: RADIO_STATUS and
+        RADIO unsigned too, as ArduPilot); the verdict's name is the reason of a refusal."""
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.sysid):
             return "foreign"
-        return None
+        if self.signing.key is None:
+            self.verdict = Verdict.UNSIGNED_ALLOWED
+            return None
+        self.verdict = self.signing.check(msg.get_msgbuf())
+        return None if self.verdict.accepted else self.verdict.value
 
     def handle(self, msg, src) -> None:
         """Act on an accepted message; src is where it came from (Source: endpoint, address,
         MAVLink version), the address replies go to."""
         kind = msg.get_type()
-        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+        if kind == "HEARTBEAT":
+            self._heartbeat(msg)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._command_message(msg, src)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.on_setpoint(msg)
@@ -230,6 +255,8 @@ class Vehicle:
             pass
         elif kind == "FILE_TRANSFER_PROTOCOL":
             self._ftp(msg, src)
+        elif kind == "SETUP_SIGNING":
+            self._setup_signing(msg, src)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.io.reply(src, mav.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
@@ -258,6 +285,37 @@ class Vehicle:
     @staticmethod
     def _statustext(severity: int, text: str):
         return mav.MAVLink_statustext_message(severity, text.encode()[:50])
+
+    def _heartbeat(self, msg) -> None:
+        """The ground station's heartbeat keeps the GCS failsafe quiet. ArduPilot: a heartbeat
+        from system SYSID_MYGCS (any type, any component: GCS_MAVLINK::handle_heartbeat); PX4:
+        one of type MAV_TYPE_GCS (MavlinkReceiver::handle_message_heartbeat)."""
+        if self.px4:
+            if msg.type == MAV_TYPE_GCS:
+                self.gcs_seen = time.monotonic()
+        elif msg.get_srcSystem() == int(self.timing["gcs_sysid"]):
+            self.gcs_seen = time.monotonic()
+
+    def _setup_signing(self, msg, src) -> None:
+        """SETUP_SIGNING (256): a new key (all zeros: signing off). It reaches here only through
+        the gate, so it is signed with the current key or the vehicle has none (then it is open
+        to everyone anyway, which MAVProxy's `signing setup` relies on, as on ArduPilot)."""
+        if getattr(msg, "target_component", 0) not in (0, 1):
+            return
+        key = bytes(msg.secret_key)
+        if self.signing.setup_signing(key, int(msg.initial_timestamp), self.verdict, False):
+            who = f"{src.addr[0]}:{src.addr[1]}" if src is not None and src.addr else "?"
+            self.io.event(self.sysid, "signing",
+                          f"{'key set' if self.signing.key else 'signing off'} by SETUP_SIGNING "
+                          f"from {who}")
+
+    def set_signing_key(self, key: bytes | None, why: str) -> None:
+        """A key from a trusted channel (the emulator's control port, like ArduPilot's USB):
+        set, changed or removed without knowing the old one."""
+        zero = bytes(32)
+        self.signing.setup_signing(key or zero, self.signing.timestamp if key else 0,
+                                   Verdict.UNSIGNED_ALLOWED, True)
+        self.io.event(self.sysid, "signing", f"{'key set' if key else 'signing off'} ({why})")
 
     # -- parameters ---------------------------------------------------------------------
     def _param_value(self, name: str, index: int):
@@ -797,9 +855,7 @@ class Vehicle:
         timeout = self.timing["setpoint_timeout"]
         if self.mode.behaviour == "guided" and now - self.last_setpoint > timeout:
             if self.px4 and self.armed:
-                self.text(CRITICAL, "Failsafe: offboard control lost, holding")
-                self.set_mode(self.flavour.by_name(self.flavour.hold_mode),
-                              f"offboard setpoints lost for {timeout:g} s")
+                self._px4_offboard_lost(timeout)
             elif f.ctrl[i] in (VEL, ACC):
                 f.hold_here(i)
                 f.v_sp[i] = 0.0
@@ -817,10 +873,16 @@ class Vehicle:
             f.p_sp[i] = (self.land_target[0], self.land_target[1], f.pos[i, 2])
             self.land_target = None
             f.ctrl[i] = LAND
+        if self.land_pause_until and now >= self.land_pause_until:
+            self.land_pause_until = 0.0
+            if self.mode.behaviour == "land" and not f.landed[i]:
+                f.p_sp[i] = f.pos[i]
+                f.ctrl[i] = LAND
         if self.rtl_phase:
             self._rtl_step(now)
         if self.mode.behaviour == "auto":
             self._auto_step(now)
+        self._gcs_check(now)
         if not self.armed or not f.landed[i]:
             self.ground_since = now
         elif f.ctrl[i] == LAND or self.mode.behaviour in ("land", "rtl"):
@@ -830,6 +892,121 @@ class Vehicle:
                 "disarm_delay"] and not f.taking_off[i]:
             self.arm(False, "auto preflight disarming" if self.px4 else
                      f"auto-disarm after {self.timing['disarm_delay']:g} s on the ground")
+
+    # -- failsafes ----------------------------------------------------------------------
+    def _gcs_check(self, now: float) -> None:
+        """The GCS failsafe: ArduPilot FS_GCS_ENABLE after FS_GCS_TIMEOUT s without a heartbeat
+        from SYSID_MYGCS (Copter::failsafe_gcs_check), PX4 NAV_DLL_ACT after COM_DL_LOSS_T s
+        without a GCS heartbeat. Off (0) by default, as on both stacks; it arms only once the
+        ground station has been heard, and clears when it is heard again (the mode stays)."""
+        action = int(self.timing["gcs_action"])
+        if not action or not self.gcs_seen:
+            return
+        timeout = self.timing["gcs_timeout"]
+        late = now - self.gcs_seen > timeout
+        if not late and self.gcs_failsafe:
+            self.gcs_failsafe = False
+            self.text(WARNING if not self.px4 else INFO,
+                      "GCS Failsafe Cleared" if not self.px4 else "Data link regained")
+            self.io.event(self.sysid, "failsafe", "ground station heard again: cleared")
+        elif late and not self.gcs_failsafe:
+            self.gcs_failsafe = True
+            why = (f"no heartbeat from the ground station for {timeout:g} s "
+                   f"({'FS_GCS_ENABLE' if not self.px4 else 'NAV_DLL_ACT'} {action})")
+            (self._px4_gcs_lost if self.px4 else self._ardupilot_gcs_lost)(action, why)
+
+    def _ardupilot_gcs_lost(self, action: int, why: str) -> None:
+        """Copter::failsafe_gcs_on_event: the action, or the exceptions that override it."""
+        options = int(self.timing["fs_options"])
+        landing = self.mode.behaviour == "land" or (self.mode.behaviour == "rtl"
+                                                    and self.rtl_phase == 6)
+        if not self.armed:
+            self.text(WARNING, "GCS Failsafe")
+            self.io.event(self.sysid, "failsafe", f"{why}: disarmed, nothing to do")
+            return
+        if self.landed:
+            self.text(WARNING, "GCS Failsafe - Disarming")
+            self.io.event(self.sysid, "failsafe", f"{why}: on the ground, disarming")
+            self.arm(False, "GCS failsafe")
+            return
+        if landing and options & FS_CONTINUE_IF_LANDING:
+            self.text(WARNING, "GCS Failsafe - Continuing Landing")
+            action = 5
+        elif self.mode.behaviour == "auto" and options & FS_GCS_CONTINUE_IF_AUTO:
+            self.text(WARNING, "GCS Failsafe - Continuing Auto Mode")
+            self.io.event(self.sysid, "failsafe", f"{why}: continuing AUTO (FS_OPTIONS)")
+            return
+        elif options & FS_GCS_CONTINUE_IF_PILOT and self.mode.name in PILOT_MODES:
+            self.text(WARNING, "GCS Failsafe - Continuing Pilot Control")
+            self.io.event(self.sysid, "failsafe", f"{why}: continuing {self.mode.name} "
+                                                  "(FS_OPTIONS 16, a pilot-controlled mode)")
+            return
+        else:
+            self.text(WARNING, "GCS Failsafe")
+        if action in (4, 5):  # land (SmartRTL is not emulated: 4 falls back to land)
+            if action == 4:
+                self.text(WARNING, "SmartRTL Unavailable, Using Land Mode")
+            self.land_with_pause(why)
+        elif action == 6 and self._land_start()[0] == ACCEPTED:
+            self.io.event(self.sysid, "failsafe", f"{why}: AUTO at the landing sequence")
+        elif action == 7:
+            self.set_mode(self.flavour.by_name("BRAKE"), "GCS failsafe")
+            self.io.event(self.sysid, "failsafe", f"{why}: BRAKE")
+        else:  # 1, 2, 3 (SmartRTL falls back to RTL), 6 without a landing sequence, invalid
+            if action == 3:
+                self.text(WARNING, "SmartRTL Unavailable, Trying RTL Mode")
+            self.set_mode(self._mode_of("rtl"), "GCS failsafe")
+            self.io.event(self.sysid, "failsafe", f"{why}: RTL")
+
+    def _px4_gcs_lost(self, action: int, why: str) -> None:
+        """PX4: the GCS connection loss failsafe (NAV_DLL_ACT), in flight only, except in the
+        modes COM_DLL_EXCEPT names."""
+        self.text(CRITICAL, "Connection to ground station lost")
+        if not self.armed or self.landed:
+            self.io.event(self.sysid, "failsafe", f"{why}: not flying, nothing to do")
+            return
+        bit = PX4_DLL_EXCEPT.get(self.mode.behaviour, 0)
+        if bit & int(self.timing["gcs_except"]):
+            self.io.event(self.sysid, "failsafe", f"{why}: {self.mode.name} is excepted "
+                                                  "(COM_DLL_EXCEPT)")
+            return
+        self._px4_action({1: "hold", 2: "return", 3: "land", 5: "terminate",
+                          6: "disarm"}.get(action, "hold"), why)
+
+    def _px4_offboard_lost(self, timeout: float) -> None:
+        """PX4's offboard loss failsafe: COM_OBL_RC_ACT after COM_OF_LOSS_T s without a
+        setpoint in OFFBOARD. Position, altitude and stabilized need a pilot, and there is no
+        RC here: they hold, as Hold does."""
+        action = {3: "return", 4: "land", 6: "terminate", 7: "disarm"}.get(
+            int(self.timing["offboard_loss_action"]), "hold")
+        self._px4_action(action, f"offboard setpoints lost for {timeout:g} s", offboard=True)
+
+    def _px4_action(self, action: str, why: str, offboard: bool = False) -> None:
+        words = {"hold": "holding", "return": "returning", "land": "landing",
+                 "terminate": "terminating", "disarm": "disarming"}[action]
+        if offboard:
+            self.text(CRITICAL, f"Failsafe: offboard control lost, {words}")
+        else:
+            self.text(CRITICAL, f"Failsafe: GCS connection lost, {words}")
+        self.io.event(self.sysid, "failsafe", f"{why}: {action}")
+        if action == "hold":
+            self.set_mode(self.flavour.by_name(self.flavour.hold_mode), why)
+        elif action == "return":
+            self.set_mode(self._mode_of("rtl"), why)
+        elif action == "land":
+            self.set_mode(self._mode_of("land"), why)
+        else:  # flight termination / disarm: the motors stop, the vehicle falls
+            self.arm(False, f"{action} ({why})")
+
+    def land_with_pause(self, why: str) -> None:
+        """LAND that holds LAND_PAUSE s before descending (Copter's set_mode_land_with_pause:
+        every failsafe LAND, so a pilot can take over first)."""
+        self.set_mode(self._mode_of("land"), why)
+        f, i = self.fleet, self.i
+        if not f.landed[i]:
+            self.land_pause_until = time.monotonic() + LAND_PAUSE
+            f.hold_here(i)
+        self.io.event(self.sysid, "failsafe", f"{why}: LAND (after a {LAND_PAUSE:g} s pause)")
 
     def _auto_step(self, now: float) -> None:
         ex = self.executor

@@ -70,6 +70,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wind", type=_triple, metavar="E,N,U", help="constant wind drift m/s")
     parser.add_argument("--die", type=_die, action="append", metavar="SYSID@T",
                         help="vehicle SYSID stops answering T s after start (repeatable)")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing key file of every vehicle the config gives none "
+                             "(a passphrase line, mode 0600); default: unsigned")
+    parser.add_argument("--on-collision", choices=["record", "crash"],
+                        help="a collision is recorded (default), or both vehicles crash")
+    parser.add_argument("--warn-distance", type=float, metavar="M",
+                        help="separation monitor: closer than this is a near miss (default 1)")
+    parser.add_argument("--collision-distance", type=float, metavar="M",
+                        help="separation monitor: closer than this is a collision (default 0.6)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--process-per-vehicle", action="store_true",
                         help="run each vehicle in its own process (same ports and records)")
@@ -80,9 +89,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def build_config(args: argparse.Namespace):
     from sim.config import build, load_file
 
-    data, source = {}, "<command line>"
+    data, source, base_dir = {}, "<command line>", None
     if args.config:
         data, source = load_file(args.config), str(args.config)
+        base_dir = Path(args.config).resolve().parent
     faults = {}
     if args.loss is not None:
         faults["loss_in"] = faults["loss_out"] = args.loss
@@ -101,8 +111,13 @@ def build_config(args: argparse.Namespace):
         "rates": dict(args.rate) if args.rate else None, "die": args.die,
         "origin": dict(zip(("lat", "lon", "alt"), args.origin, strict=True)) if args.origin
         else None,
+        "signing_key": str(Path(args.signing_key).resolve()) if args.signing_key else None,
+        "separation": {k: v for k, v in (("on_collision", args.on_collision),
+                                         ("warn_distance", args.warn_distance),
+                                         ("collision_distance", args.collision_distance))
+                       if v is not None} or None,
     }
-    cfg = build(data, overrides, source)
+    cfg = build(data, overrides, source, base_dir)
     if args.only is not None:
         from sim.config import only
 
@@ -111,6 +126,7 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from sim.process import hangup_with_parent
     from sim.server import Emulator
 
     cfg = build_config(args)
@@ -132,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
     emulator = Emulator(cfg, run_dir)
     emulator.bind()
     emulator.install_signals()
+    hangup_with_parent()  # a launcher that dies leaves us a SIGHUP (sim/process.py)
     try:
         emulator.announce()
         emulator.run(args.duration)
@@ -144,9 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim", description=__doc__.splitlines()[0])
     configure(parser)
     args = parser.parse_args(argv)
+    from swarmctl.schema import SchemaError
+
     try:
         return run(args)
-    except SimError as exc:
+    except (SimError, SchemaError) as exc:
         print(f"sim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -110,14 +110,16 @@ class BatchPacker:
         return np.zeros(n, dtype=self.spec.dtype)
 
     def frames(self, payload: np.ndarray, sysids: np.ndarray, seqs: np.ndarray,
-               compid: int = 1) -> list[bytes]:
-        """One complete MAVLink 2 frame per row; seqs are the link's sequence numbers (mod 256)."""
+               compid: int = 1, incompat: np.ndarray | None = None) -> list[bytes]:
+        """One complete MAVLink 2 frame per row; seqs are the link's sequence numbers (mod 256).
+        `incompat`: per row incompatibility flags (1 = signed: the caller appends the signature
+        block, sim.signing.sign; the flag is covered by the CRC, so it is set here)."""
         n = payload.shape[0]
         buf = np.empty((n, self.frame_len), dtype=np.uint8)
         head = buf[:, :HEADER_LEN].copy().view(self._header_dtype).reshape(n)
         head["stx"] = STX_V2
         head["len"] = self._plen
-        head["inc"] = 0
+        head["inc"] = 0 if incompat is None else incompat.astype(np.uint8)
         head["cmp"] = 0
         head["seq"] = seqs.astype(np.uint8)
         head["sys"] = sysids.astype(np.uint8)

@@ -5,6 +5,9 @@ The supervisor validates the whole layout once, writes it fully resolved to
 merges their ready lines into one `SIM READY` line / sim-ready.json with its own control channel
 (kill/revive/status are forwarded to the child), and on SIGTERM stops the children and merges
 their truth.csv, setpoints.csv and events.csv into the run directory, sorted by time.
+Each child is told that the supervisor is its launcher ($SWARMCTL_PARENT_PID): when the
+supervisor dies, or hangs up itself (its own launcher died: SIGHUP, or SIGTERM once orphaned),
+every child waits for its vehicle's landing (sim/server.py), and the supervisor waits for them.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 
 from sim.config import SimConfig, to_dict
 from sim.errors import SimError
+from sim.process import PARENT_ENV, hangup_with_parent, orphaned
 from sim.testing import control as ask
 from sim.testing import read_ready
 
@@ -33,6 +37,7 @@ class Supervisor:
         self.children: dict[int, subprocess.Popen] = {}
         self.ready: dict[int, dict] = {}
         self.stopping = False
+        self.hung_up = False  # the children wait for their landings; so do we
 
     def start(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -41,12 +46,13 @@ class Supervisor:
         # every child keeps its parameters where a one-process run would
         layout["state_dir"] = str(Path(self.cfg.state_dir or self.run_dir / "sim-state").resolve())
         resolved.write_text(json.dumps(layout, indent=1))
+        env = {**os.environ, PARENT_ENV: str(os.getpid())}
         for v in self.cfg.vehicles:
             sub = self.run_dir / f"vehicle-{v.sysid}"
             self.children[v.sysid] = subprocess.Popen(
                 [sys.executable, "-m", "sim", "--config", str(resolved), "--only", str(v.sysid),
                  "--run-dir", str(sub)],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         for sysid, child in self.children.items():
             try:
                 self.ready[sysid] = read_ready(child, timeout=60)
@@ -69,9 +75,24 @@ class Supervisor:
         out.write(f"SIM READY {json.dumps(info)}\n")
         out.flush()
 
+    def _hang_up(self, *_) -> None:
+        if not self.hung_up:
+            self.hung_up = True
+            for child in self.children.values():
+                if child.poll() is None:
+                    child.send_signal(signal.SIGHUP)
+
+    def _term(self, *_) -> None:
+        if not self.hung_up and orphaned():
+            self._hang_up()
+        else:
+            self.stopping = True
+
     def run(self, duration: float | None) -> None:
-        signal.signal(signal.SIGTERM, lambda *a: setattr(self, "stopping", True))
+        signal.signal(signal.SIGTERM, self._term)
         signal.signal(signal.SIGINT, lambda *a: setattr(self, "stopping", True))
+        signal.signal(signal.SIGHUP, self._hang_up)
+        hangup_with_parent()
         sel = selectors.DefaultSelector()
         sel.register(self.control, selectors.EVENT_READ)
         end = time.monotonic() + duration if duration else float("inf")
@@ -80,6 +101,10 @@ class Supervisor:
                 data, addr = self.control.recvfrom(4096)
                 self.control.sendto(json.dumps(self.forward(data.decode(errors="replace")))
                                     .encode(), addr)
+            if self.hung_up:  # each child stops once its vehicle is down (or its deadline)
+                if all(child.poll() is not None for child in self.children.values()):
+                    self.stopping = True
+                continue
             for sysid, child in self.children.items():
                 if child.poll() is not None:
                     print(f"sim: vehicle {sysid} process exited ({child.returncode})",

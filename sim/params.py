@@ -49,7 +49,8 @@ ARDUPILOT: tuple[Spec, ...] = (
     Spec("FORMAT_VERSION", INT16, 120, read_only=True),
     Spec("SYSID_THISMAV", INT16, 1, "the vehicle's MAVLink system id (set by the layout)",
          read_only=True),
-    Spec("SYSID_MYGCS", INT16, 255),
+    Spec("SYSID_MYGCS", INT16, 255, "the system id whose heartbeats are the ground station's "
+         "(FS_GCS)"),
     Spec("FRAME_CLASS", INT8, 1),                 # 1 quad
     Spec("FRAME_TYPE", INT8, 1),                  # 1 X
     Spec("ARMING_CHECK", INT32, 1),
@@ -58,7 +59,12 @@ ARDUPILOT: tuple[Spec, ...] = (
     Spec("GUID_TIMEOUT", REAL32, 3.0, "s without a setpoint before GUIDED stops", 0.1, 3600),
     Spec("DISARM_DELAY", INT8, 10, "s armed on the ground before auto-disarm (0 = never)", 0),
     Spec("PILOT_TKOFF_ALT", REAL32, 0.0),
-    Spec("FS_GCS_ENABLE", INT8, 0),
+    Spec("FS_GCS_ENABLE", INT8, 0, "GCS failsafe action: 0 off, 1 RTL, 2 RTL, 3 SmartRTL or "
+         "RTL, 4 SmartRTL or land, 5 land, 6 DO_LAND_START or RTL, 7 brake or land", 0, 7),
+    Spec("FS_GCS_TIMEOUT", REAL32, 5.0, "s without a SYSID_MYGCS heartbeat before the GCS "
+         "failsafe", 2, 120),
+    Spec("FS_OPTIONS", INT32, 16, "failsafe options: 2 continue in AUTO, 8 continue landing, "
+         "16 continue in pilot-controlled modes (on GCS failsafe)"),
     Spec("LAND_SPEED", INT16, 50, "cm/s final descent below LAND_ALT_LOW", 30, 200),
     Spec("LAND_SPEED_HIGH", INT16, 0, "cm/s descent above LAND_ALT_LOW (0 = WPNAV_SPEED_DN)",
          0, 500),
@@ -88,8 +94,15 @@ PX4: tuple[Spec, ...] = (
     Spec("COM_RC_IN_MODE", INT32, 1),                 # no RC: joystick/none
     Spec("COM_OF_LOSS_T", REAL32, 1.0, "s without an offboard setpoint before the failsafe",
          0.1, 60),
-    Spec("COM_OBL_RC_ACT", INT32, 0),
-    Spec("NAV_DLL_ACT", INT32, 0),
+    Spec("COM_OBL_RC_ACT", INT32, 0, "offboard loss action: 0 position, 1 altitude, 2 "
+         "stabilized (no RC here: they hold), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm",
+         0, 7),
+    Spec("NAV_DLL_ACT", INT32, 0, "GCS connection loss action: 0 off, 1 hold, 2 return, 3 land, "
+         "5 terminate, 6 disarm", 0, 6),
+    Spec("COM_DL_LOSS_T", INT32, 10, "s without a GCS heartbeat (MAV_TYPE_GCS) before "
+         "NAV_DLL_ACT", 5, 300),
+    Spec("COM_DLL_EXCEPT", INT32, 0, "modes where GCS loss is ignored: 1 mission, 2 hold, "
+         "4 offboard", 0, 7),
     Spec("COM_DISARM_PRFLT", REAL32, 10.0, "s armed on the ground before auto-disarm (<=0 never)"),
     Spec("COM_DISARM_LAND", REAL32, 2.0, "s after touchdown before disarming", 0, 20),
     Spec("MIS_TAKEOFF_ALT", REAL32, 2.5, "m: default and minimum take-off height", 0, 1000),
@@ -261,7 +274,13 @@ def apply(flavour: str, params: ParamStore, fleet, i: int) -> dict[str, float]:
                 "cruise": speed,
                 "wp_radius": p("WPNAV_RADIUS") / 100.0,
                 "wp_radius_z": p("WPNAV_RADIUS") / 100.0,
-                "mission_restart": p("MIS_RESTART")}
+                "mission_restart": p("MIS_RESTART"),
+                "gcs_action": p("FS_GCS_ENABLE"),
+                "gcs_timeout": p("FS_GCS_TIMEOUT"),
+                "gcs_sysid": p("SYSID_MYGCS"),
+                "fs_options": p("FS_OPTIONS"),
+                "offboard_loss_action": 0.0,
+                "gcs_except": 0.0}
     fleet.vmax_up[i] = p("MPC_Z_VEL_MAX_UP")
     fleet.vmax_dn[i] = p("MPC_Z_VEL_MAX_DN")
     fleet.land_speed[i] = p("MPC_LAND_SPEED")
@@ -283,4 +302,10 @@ def apply(flavour: str, params: ParamStore, fleet, i: int) -> dict[str, float]:
             "cruise": cruise,
             "wp_radius": p("NAV_ACC_RAD"),
             "wp_radius_z": p("NAV_MC_ALT_RAD"),
-            "mission_restart": 0.0}
+            "mission_restart": 0.0,
+            "gcs_action": p("NAV_DLL_ACT"),
+            "gcs_timeout": p("COM_DL_LOSS_T"),
+            "gcs_sysid": 0.0,
+            "fs_options": 0.0,
+            "offboard_loss_action": p("COM_OBL_RC_ACT"),
+            "gcs_except": p("COM_DLL_EXCEPT")}

@@ -312,6 +312,11 @@ class SeparationMonitor:
             self.near_misses += 1
         return Encounter(kind, key[0], key[1], enc.time, enc.distance, enc.start, end)
 
+    def open_pairs(self) -> list[tuple[int, int]]:
+        """The pairs whose encounter is still under way (closer than the warning distance plus
+        the hysteresis at the last update)."""
+        return list(self._open)
+
     def finish(self, time: float | None = None) -> list[Encounter]:
         """Close every open encounter (end = None: the run ended during it)."""
         del time

@@ -8,11 +8,23 @@ next_due += interval, so they hold on average even when a tick is late.
 Receiving is budgeted per socket and tick (sim/link.py): a socket that used its budget leaves the
 selector until the next tick, so a flood on one vehicle's port costs that vehicle its commands
 and never the other vehicles' telemetry or the physics. Every accepted frame passes one gate,
-Vehicle.refuse (sim/autopilot.py), before it is acted on.
+Vehicle.refuse (sim/autopilot.py: the target system, then MAVLink 2 signing), before it is acted
+on; every refusal is counted (status, stats, events.csv). A vehicle with a key signs what it
+sends, on both links.
+
+Every physics tick ends with the separation monitor on ground truth (sim/separation.py): near
+misses and collisions of airborne vehicles go to events.csv, the run's minimum separation and
+counts to separation.json; with on_collision crash both vehicles stop answering and fall.
+
+Stopping: SIGINT, or SIGTERM from a live launcher, stops at once (records flushed). SIGHUP (the
+launcher died: sim/process.py), or SIGTERM once it is gone, keeps simulating until every
+vehicle is disarmed on the ground, at most ORPHAN_LANDING s (the agents land them: they get a
+SIGHUP too), then stops; events.csv says which it was and what was left.
 """
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -28,10 +40,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim.autopilot import ACCEPTED, DENIED, UNSUPPORTED, AutopilotState, Vehicle
 from sim.config import SimConfig
+from sim.errors import SimError
 from sim.flavours import FLAVOURS
 from sim.link import DelayQueue, Endpoint, Source, kernel_drops
-from sim.physics import Fleet
+from sim.physics import IDLE, Fleet
+from sim.process import orphaned
 from sim.records import Records
+from sim.separation import SeparationMonitor
+from sim.signing import KeyFileError, key_from_passphrase, read_key_file, sign, signing_timestamp
 from sim.telemetry import BY_ID, PACKERS, STREAMS, Reporter, landed_state
 
 LINKS = ("offboard", "gcs")
@@ -45,6 +61,8 @@ CAPABILITIES = 8192 | 256 | 128 | 8 | 4 | 1
 PARAM_ENCODING = {"ardupilot": 131072 | 2, "px4": 16}
 HEARTBEAT, HOME_POSITION, MISSION_CURRENT = (BY_ID[0], BY_ID[HOME_POSITION_ID], BY_ID[42])
 LATE_TICK = 2.0  # a tick that integrates more than this many tick periods is counted as late
+ORPHAN_LANDING = 180.0  # s: without its launcher, simulate at most this long for the landings
+SETUP_SIGNING_ID = 256
 
 
 BATCH_RECEIVE_FROM = 16  # vehicles: from this fleet size, sockets are read on the tick only
@@ -96,9 +114,21 @@ class Emulator:
         self.endpoints: list[list[Endpoint | None]] = [[None] * n, [None] * n]
         self.state_dir = state_dir or (Path(cfg.state_dir) if cfg.state_dir
                                        else run_dir / "sim-state")
+        keys = self._signing_keys()
         self.vehicles = [Vehicle(k, v.sysid, self.flavour, self.fleet, self.state, cfg.origin,
-                                 self, cfg.params, self._state_file(k, v.sysid))
+                                 self, cfg.params, self._state_file(k, v.sysid), keys[k])
                          for k, v in enumerate(cfg.vehicles)]
+        self.signed = np.array([key is not None for key in keys], bool)
+        self.refused = [collections.Counter() for _ in range(n)]  # reason -> frames, per vehicle
+        self.refused_new: dict[int, tuple[collections.Counter, str]] = {}  # since the last second
+        sep = cfg.separation
+        self.monitor = SeparationMonitor(sep.warn_distance, sep.collision_distance)
+        self.crashed = np.zeros(n, bool)
+        self.sep_now = math.inf  # the last physics tick's minimum separation (airborne)
+        self.sep_dt = 0.0
+        self.draining: str | None = None  # why the emulator waits for the landings
+        self.drain_request: str | None = None
+        self.drain_started = self.drain_deadline = math.inf
         for v in self.vehicles:
             if v.params.load_problem:
                 self.records.event(v.sysid, "params", v.params.load_problem)
@@ -119,14 +149,31 @@ class Emulator:
         self.next_due = np.where(np.isinf(self.interval), np.inf, self.start_mono)
         self.sent_by_stream = np.zeros((2, m), np.int64)
         # where the time goes (seconds of perf_counter), reported by the `status` command
-        self.prof = dict.fromkeys(("idle", "receive", "physics", "autopilot", "telemetry",
-                                   "send", "truth"), 0.0)
+        self.prof = dict.fromkeys(("idle", "receive", "physics", "separation", "autopilot",
+                                   "telemetry", "send", "truth"), 0.0)
         self.stats = {"ticks": 0, "steps": 0, "skipped_steps": 0, "late_ticks": 0,
                       "max_tick_gap": 0.0, "sim_time": 0.0}
         self.errors = 0
         self.throttled: list[Endpoint] = []
         self.last_rx = np.zeros(n, np.int64)      # datagrams read, at the last 1 s update
         self.last_drop = np.zeros(n, np.int64)    # of those dropped, at the last 1 s update
+
+    def _signing_keys(self) -> list[bytes | None]:
+        """Each vehicle's signing key from its key file (SimError naming vehicle, file, fix)."""
+        keys: list[bytes | None] = []
+        cache: dict[Path, bytes] = {}
+        for v in self.cfg.vehicles:
+            if v.signing_key is None:
+                keys.append(None)
+                continue
+            if v.signing_key not in cache:
+                try:
+                    cache[v.signing_key] = read_key_file(v.signing_key)
+                except KeyFileError as exc:
+                    raise SimError(f"{self.cfg.source}: vehicle {v.sysid}: signing key {exc}") \
+                        from None
+            keys.append(cache[v.signing_key])
+        return keys
 
     def _state_file(self, row: int, sysid: int) -> Path:
         """Where vehicle `row` keeps its parameters between runs (by sysid; the rows past 255 of
@@ -158,8 +205,6 @@ class Emulator:
             try:
                 self.control.bind(("127.0.0.1", self.cfg.control_port))
             except OSError as exc:
-                from sim.errors import SimError
-
                 raise SimError(f"control port 127.0.0.1:{self.cfg.control_port} is unavailable "
                                f"({exc.strerror}); pick another --control-port or 0") from None
             self.control.setblocking(False)
@@ -218,6 +263,8 @@ class Emulator:
         prof = self.prof
         clock = time.perf_counter
         while not self.stopping:
+            if self.drain_request is not None:
+                self._start_drain(self.drain_request)
             now = time.monotonic()
             wake = self.next_tick
             nd = self.delays.next_due()
@@ -265,11 +312,13 @@ class Emulator:
         self.physics_tick(now)
         self._new_receive_budgets()
         t1 = clock()
-        prof["physics"] += t1 - t0
+        prof["physics"] += t1 - t0 - self.sep_dt
         if now >= self.next_checks:
             self.next_checks = now + 0.05
             for vehicle in self.vehicles:
-                if vehicle.alive:
+                # a vehicle whose radio is dead (kill) still flies on its autopilot; a crashed
+                # one's autopilot is gone with it
+                if not vehicle.crashed:
                     vehicle.tick(now)
             for t, row in self.die_at:
                 if now >= t and self.alive[row]:
@@ -312,6 +361,75 @@ class Emulator:
         if self.next_tick < now:
             self.next_tick = now + dt
         self.stats["ticks"] += 1
+        self._separation(now)
+
+    def _separation(self, now: float) -> None:
+        """The separation monitor on the airborne vehicles' true positions (rows as ids, so a
+        benchmark fleet whose sysids repeat is watched too); events and crashes as it finds
+        them."""
+        t0 = time.perf_counter()
+        f = self.fleet
+        rows = np.flatnonzero(~f.landed & ~self.crashed)
+        if rows.size >= 2 or self.monitor.open_pairs():
+            sample = self.monitor.update(now - self.start_mono, f.pos[rows], ids=rows)
+            self.sep_now = sample.min_distance
+            crash = self.cfg.separation.on_collision == "crash"
+            for c in sample.contacts:
+                a, b = int(self.sysids[c.a]), int(self.sysids[c.b])
+                self.event(a, "collision", f"with vehicle {b}: {c.distance:.3f} m at "
+                                           f"t={c.time:.2f} s")
+                if crash:
+                    self.crash(int(c.a), f"collision with vehicle {b}")
+                    self.crash(int(c.b), f"collision with vehicle {a}")
+            for e in sample.ended:
+                self._encounter_event(e)
+        else:
+            self.sep_now = math.inf
+        self.sep_dt = time.perf_counter() - t0
+        self.prof["separation"] += self.sep_dt
+
+    def _encounter_event(self, e) -> None:
+        a, b = int(self.sysids[e.a]), int(self.sysids[e.b])
+        span = f"from t={e.start:.2f} s" + (f" to {e.end:.2f} s" if e.end is not None
+                                             else " to the end of the run")
+        self.event(a, "near_miss" if e.kind == "near_miss" else "collision_end",
+                   f"with vehicle {b}: closest {e.distance:.3f} m at t={e.time:.2f} s ({span})")
+
+    def separation_summary(self) -> dict:
+        """The run's separation so far (what separation.json holds)."""
+        m, sep = self.monitor, self.cfg.separation
+        pair = None if m.min_pair is None else [int(self.sysids[r]) for r in m.min_pair]
+        return {"warn_distance": sep.warn_distance,
+                "collision_distance": sep.collision_distance,
+                "on_collision": sep.on_collision,
+                "min_distance": m.min_distance if math.isfinite(m.min_distance) else None,
+                "min_time": m.min_time, "min_pair": pair,
+                "near_misses": m.near_misses, "collisions": m.collisions,
+                "open_encounters": len(m.open_pairs()),
+                "current_min": self.sep_now if math.isfinite(self.sep_now) else None,
+                "crashed": [int(s) for s in self.sysids[self.crashed]]}
+
+    def _write_separation(self) -> None:
+        tmp = self.run_dir / "separation.json.tmp"
+        try:
+            tmp.write_text(json.dumps(self.separation_summary(), indent=1) + "\n")
+            os.replace(tmp, self.run_dir / "separation.json")
+        except OSError:
+            pass  # the next second tries again
+
+    def crash(self, row: int, why: str) -> None:
+        """A collision ends the flight: the vehicle stops answering, its motors stop, it falls."""
+        if self.crashed[row]:
+            return
+        self.crashed[row] = True
+        vehicle = self.vehicles[row]
+        vehicle.crashed = True
+        self.kill(row, why)
+        f = self.fleet
+        f.armed[row] = False
+        f.ctrl[row] = IDLE
+        f.taking_off[row] = False
+        self.event(int(self.sysids[row]), "crashed", f"{why}: motors off, falling")
 
     def _new_receive_budgets(self) -> None:
         """Sockets that used their budget are polled again (their budgets restart with the
@@ -321,7 +439,15 @@ class Emulator:
         self.throttled = []
 
     def _every_second(self) -> None:
-        """Flush the records, save changed parameters, refresh the link error counters."""
+        """Flush the records, save changed parameters, refresh the link error counters, note
+        the refusals of the last second, the separation so far, and whether a drain is done."""
+        for row, (counts, first) in self.refused_new.items():
+            self.event(int(self.sysids[row]), "refused",
+                       ", ".join(f"{n} {why}" for why, n in counts.items()) + f" (first: {first})")
+        self.refused_new = {}
+        self._write_separation()
+        if self.draining is not None:
+            self._drain_check(time.monotonic())
         self.records.flush()
         for vehicle in self.vehicles:
             vehicle.params.save()
@@ -375,7 +501,16 @@ class Emulator:
 
     def _pack_stream(self, link: int, k: int, idx: np.ndarray, boot_ms: int) -> list[bytes]:
         payload = self.reporter.build(k, idx, boot_ms)
-        frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link])
+        signed = self.signed[idx]
+        if not signed.any():
+            frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link])
+        else:  # the SIGNED flag is under the CRC: set it in the batch, then sign those rows
+            frames = PACKERS[k].frames(payload, self.sysids[idx], self.seq[idx, link],
+                                       incompat=signed)
+            now = signing_timestamp(time.time())
+            for j in np.flatnonzero(signed).tolist():
+                sig = self.vehicles[int(idx[j])].signing
+                frames[j] = sign(frames[j], sig.key, link, sig.stamp(now))
         self.seq[idx, link] += 1
         self.sent_by_stream[link, k] += len(frames)
         return frames
@@ -410,7 +545,16 @@ class Emulator:
         enc.srcSystem = int(self.sysids[row])
         enc.seq = int(self.seq[row, link]) % 256
         self.seq[row, link] += 1
-        return msg.pack(enc, force_mavlink1=v1 and msg.id < 256)
+        sig = self.vehicles[row].signing
+        if sig.key is None or v1:
+            return msg.pack(enc, force_mavlink1=v1 and msg.id < 256)
+        s = enc.signing
+        s.secret_key, s.link_id, s.sign_outgoing = sig.key, link, True
+        s.timestamp = sig.stamp(signing_timestamp(time.time()))
+        try:
+            return msg.pack(enc)
+        finally:
+            s.sign_outgoing, s.secret_key = False, None
 
     def reply(self, src: Source, msg) -> None:
         """A message to the client that sent src's frame only, in its MAVLink version."""
@@ -544,9 +688,12 @@ class Emulator:
 
     def _vehicle_status(self, v: Vehicle, drops: dict[int, int]) -> dict:
         return {"sysid": v.sysid, "alive": v.alive, "armed": v.armed, "mode": v.mode.name,
-                "landed": v.landed, "setpoints_applied": v.setpoints_applied,
+                "landed": v.landed, "crashed": v.crashed, "setpoints_applied": v.setpoints_applied,
                 "setpoints_ignored": v.setpoints_ignored,
                 "foreign_ignored": int(self.foreign[v.i]),
+                "signing": v.signing.key is not None,
+                "refused": dict(self.refused[v.i]),
+                "gcs_failsafe": v.gcs_failsafe,
                 "mission_items": len(v.missions.items),
                 "mission_current": int(self.state.mission_seq[v.i]),
                 "rx": self.rx_counters(v.i, drops)}
@@ -562,6 +709,9 @@ class Emulator:
             row = self._row(int(words[1]))
             if row is None:
                 return {"ok": False, "error": f"no vehicle with sysid {words[1]}"}
+            if self.crashed[row]:
+                return {"ok": False, "error": f"vehicle {words[1]} crashed (a collision); it "
+                                              "cannot be killed or revived"}
             (self.kill if verb == "kill" else self.revive)(row, "control channel")
             return {"ok": True, "sysid": int(words[1]), "alive": bool(self.alive[row])}
         if verb == "status":
@@ -579,19 +729,46 @@ class Emulator:
             rx = [self.rx_counters(row, drops) for row in range(self.n)]
             stats = dict(self.stats)
             self.stats["max_tick_gap"] = 0.0  # the longest gap since the previous `stats`
+            refused: collections.Counter = collections.Counter()
+            for counts in self.refused:
+                refused.update(counts)
             return {"ok": True, "uptime": time.monotonic() - self.start_mono,
                     "tick_rate": self.cfg.tick_rate, **stats,
                     "errors": self.errors, "delay_queue": len(self.delays),
+                    "refused": dict(refused), "signed_vehicles": int(self.signed.sum()),
+                    "separation": self.separation_summary(), "draining": self.draining,
                     "rx": {key: sum(r[key] for r in rx) for key in rx[0]} if rx else {},
                     "seconds": {k: round(v, 4) for k, v in self.prof.items()},
                     "sent": {s.name: [int(self.sent_by_stream[0, k]),
                                       int(self.sent_by_stream[1, k])]
                              for k, s in enumerate(STREAMS)}}
+        if verb == "signing" and len(words) == 3 and words[1].isdigit():
+            return self._signing_command(int(words[1]), words[2])
         if verb == "stop":
             self.stopping = True
             return {"ok": True}
         return {"ok": False, "error": f"unknown command {line!r}; use kill/revive SYSID, "
-                                      "status [SYSID], stats or stop"}
+                                      "status [SYSID], stats, signing SYSID PASSPHRASE|off or "
+                                      "stop"}
+
+    def _signing_command(self, sysid: int, what: str) -> dict:
+        """`signing SYSID PASSPHRASE|off`: the trusted channel's SETUP_SIGNING (the control port
+        is this emulator's USB: whoever reaches it can already kill vehicles)."""
+        row = self._row(sysid)
+        if row is None:
+            return {"ok": False, "error": f"no vehicle with sysid {sysid}"}
+        if what == "off":
+            key = None
+        else:
+            try:
+                key = key_from_passphrase(what)
+            except UnicodeEncodeError:
+                return {"ok": False, "error": "a passphrase is printable ASCII"}
+            if not 16 <= len(what) <= 200:
+                return {"ok": False, "error": "a passphrase has 16-200 characters"}
+        self.vehicles[row].set_signing_key(key, "control channel")
+        self.signed[row] = key is not None
+        return {"ok": True, "sysid": sysid, "signing": key is not None}
 
     def _dispatch(self, msg, src: Source) -> None:
         """A decoded frame from a vehicle's socket: its vehicle accepts or refuses it (the one
@@ -600,8 +777,17 @@ class Emulator:
         if not self.alive[row]:
             return
         vehicle = self.vehicles[row]
-        if vehicle.refuse(msg, src) is not None:
-            self.foreign[row] += 1
+        reason = vehicle.refuse(msg, src)
+        if reason is not None:
+            self.refused[row][reason] += 1
+            if reason == "foreign":  # ordinary on the shared GCS port: counted, not an event
+                self.foreign[row] += 1
+            else:
+                note = self.refused_new.get(row)
+                if note is None:
+                    first = f"{msg.get_type()} from {src.addr[0]}:{src.addr[1]}"
+                    note = self.refused_new[row] = (collections.Counter(), first)
+                note[0][reason] += 1
             return
         src.ep.add_peer(src.addr)
         try:
@@ -610,14 +796,59 @@ class Emulator:
             self.errors += 1
             self.event(int(self.sysids[row]), "error",
                        f"{msg.get_type()} not handled: {type(exc).__name__}: {exc}")
+        if msg.get_msgId() == SETUP_SIGNING_ID:
+            self.signed[row] = vehicle.signing.key is not None
 
     # -- shutdown -----------------------------------------------------------------------------
     def install_signals(self) -> None:
+        """SIGINT stops; SIGTERM stops, unless the launcher is gone; SIGHUP (the launcher died)
+        waits for the landings first (a second SIGTERM then stops at once)."""
         def stop(signum, frame):
             self.stopping = True
 
-        signal.signal(signal.SIGTERM, stop)
+        def term(signum, frame):
+            if self.draining is None and self.drain_request is None and orphaned():
+                self.drain_request = "SIGTERM after the launcher died"
+            else:
+                self.stopping = True
+
+        def hangup(signum, frame):
+            if self.draining is None and self.drain_request is None:
+                self.drain_request = "SIGHUP: the launcher died or hung up"
+
+        signal.signal(signal.SIGTERM, term)
         signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGHUP, hangup)
+
+    def _start_drain(self, why: str) -> None:
+        now = time.monotonic()
+        self.draining, self.drain_request = why, None
+        self.drain_started, self.drain_deadline = now, now + ORPHAN_LANDING
+        flying = self._not_down()
+        self.event(0, "orphaned", f"{why}: simulating until every vehicle is disarmed on the "
+                                  f"ground (at most {ORPHAN_LANDING:g} s); now "
+                                  f"{len(flying)} armed or airborne")
+        self._drain_check(now)
+
+    def _not_down(self) -> list[int]:
+        f = self.fleet
+        return np.flatnonzero(f.armed | ~f.landed).tolist()
+
+    def _drain_check(self, now: float) -> None:
+        left = self._not_down()
+        waited = now - self.drain_started
+        if not left:
+            self.event(0, "orphaned", f"every vehicle disarmed on the ground after "
+                                      f"{waited:.1f} s; stopping")
+            self.stopping = True
+        elif now >= self.drain_deadline:
+            f = self.fleet
+            what = "; ".join(f"{int(self.sysids[r])}: {self.vehicles[r].mode.name}, armed "
+                             f"{int(f.armed[r])}, {f.pos[r, 2] - f.home[r, 2]:.1f} m up"
+                             for r in left[:20])
+            self.event(0, "orphaned", f"{len(left)} vehicle(s) still armed or airborne after "
+                                      f"{waited:.0f} s, stopping anyway: {what}")
+            self.stopping = True
 
     def close(self) -> None:
         for link in self.endpoints:
@@ -628,6 +859,9 @@ class Emulator:
             self.control.close()
         self.selector.close()
         self._truth()
+        for e in self.monitor.finish():
+            self._encounter_event(e)
+        self._write_separation()
         for vehicle in self.vehicles:
             vehicle.params.save()
         self.records.flush()

@@ -18,21 +18,35 @@ The rules, per vehicle (one key shared by its links, one replay state per stream
   channel, or correctly signed with the current key; a key and timestamp of all zeros disables
   signing. ArduPilot starts a (re)loaded key a minute after its last saved timestamp so that no
   frame recorded before a restart can be replayed.
+* What the vehicle sends is signed with its key: the SIGNED incompatibility flag (covered by the
+  CRC), then link id, timestamp and signature (:func:`sign`); the vehicle's timestamps only
+  grow, at least one per frame and never behind the wall clock (:meth:`VehicleSigning.stamp`).
+
+Key files (the only I/O here, :func:`read_key_file`) hold one passphrase line; the key is its
+SHA-256, as MAVProxy (``signing setup/key PASSPHRASE``), Mission Planner and QGroundControl
+derive it, so one file serves the emulator, the agent and those tools.
 """
 
 from __future__ import annotations
 
 import enum
 import hashlib
+import os
+import re
+import stat
 import struct
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 EPOCH_2015 = 1420070400
 NEW_STREAM_WINDOW = 60 * 100_000  # one minute in 10 us units
 ACCEPT_UNSIGNED = frozenset({109, 166})  # RADIO_STATUS, RADIO (ArduPilot's accept_list)
 SETUP_SIGNING = 256
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sysid compid msgid(24 bit)
+IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13  # link id (1), timestamp (6), signature (6)
+_PASSPHRASE = re.compile(r"^[\x21-\x7e]{16,200}$")  # printable ASCII, no spaces (MAVProxy args)
 
 
 class Verdict(enum.Enum):
@@ -51,6 +65,50 @@ class Verdict(enum.Enum):
 
 def signing_timestamp(unix_time: float) -> int:
     return max(0, int((unix_time - EPOCH_2015) * 100_000))
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte signing key of a passphrase (SHA-256, as MAVProxy/Mission Planner/QGC)."""
+    return hashlib.sha256(passphrase.encode("ascii")).digest()
+
+
+class KeyFileError(ValueError):
+    """A key file that is missing, open to other users or malformed (message: why; fix)."""
+
+
+def read_key_file(path: str | os.PathLike) -> bytes:
+    """The key of a key file: one passphrase line (16-200 printable ASCII characters, no
+    spaces) in a regular file that only its owner can read (mode 0600)."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise KeyFileError(f"{p} does not exist; give the key file the agent uses "
+                           "(e.g. <run>/security/mavlink/vehicle-<sysid>.key)") from None
+    except OSError as exc:
+        raise KeyFileError(f"{p} cannot be read ({exc.strerror}); check the path") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"{p} is not a regular file; give the key file itself")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise KeyFileError(f"{p} has mode {mode:04o}: readable by other users; "
+                           f"run chmod 600 {p}")
+    try:
+        lines = [ln.strip() for ln in p.read_bytes().decode("ascii").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError):
+        lines = []
+    if len(lines) != 1 or not _PASSPHRASE.match(lines[0]):
+        raise KeyFileError(f"{p} is malformed: it must hold one passphrase line (16-200 "
+                           "printable ASCII characters, no spaces); write a new one")
+    return key_from_passphrase(lines[0])
+
+
+def sign(frame: bytes, key: bytes, link_id: int, timestamp: int) -> bytes:
+    """A whole MAVLink 2 frame whose incompatibility flags already carry IFLAG_SIGNED (the CRC
+    covers them) -> the frame with its signature block: link id, timestamp, and the first 48
+    bits of SHA-256(key + frame + link id + timestamp)."""
+    tail = bytes((link_id & 0xFF,)) + (timestamp & 0xFFFFFFFFFFFF).to_bytes(6, "little")
+    return frame + tail + hashlib.sha256(key + frame + tail).digest()[:6]
 
 
 @dataclass(frozen=True)
@@ -106,6 +164,13 @@ class VehicleSigning:
     def tick(self, unix_time: float) -> None:
         """Advance the signing clock to the wall clock (ArduPilot: on GPS time)."""
         self.timestamp = max(self.timestamp, signing_timestamp(unix_time))
+
+    def stamp(self, now: int) -> int:
+        """The timestamp of the next frame this vehicle sends (`now`: the wall clock in signing
+        units): one more than the last, and never behind the wall clock, so that every
+        receiver's stream of this vehicle only moves forward."""
+        self.timestamp = max(self.timestamp + 1, now)
+        return self.timestamp
 
     def check(self, frame: bytes, trusted: bool = False) -> Verdict:
         """The verdict on one received frame (and count it by verdict)."""
