@@ -333,8 +333,28 @@ def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
 
 
 def sim_config(plan: RunPlan) -> dict[str, Any]:
-    """The emulator config (docs/emulator.md): scattered homes, one client port per vehicle."""
+    """The emulator config (docs/emulator.md): scattered homes, one client port per vehicle,
+    the run's faults (vehicles.faults), each vehicle's own failsafe on its agent's heartbeats,
+    and the separation monitor's distances from the flight-safety settings (when the config
+    has them)."""
+    from sim.config import to_dict
+
     v = plan.config.vehicles
+    # An agent that dies leaves its vehicle hovering: the vehicle lands on its own once its
+    # agent's 1 Hz heartbeats (link/vehicle.py, sysid 255) stop. ArduPilot: the GCS failsafe,
+    # LAND (5) after FS_GCS_TIMEOUT s, in every mode (FS_OPTIONS 0: also BRAKE and LOITER);
+    # 10 s rides out lossy links (20 % loss drops nine heartbeats in a row with p = 5e-7) and an
+    # agent's restart. PX4 counts only MAV_TYPE_GCS heartbeats for its GCS failsafe; its answer
+    # to a dead companion is the offboard-loss failsafe: COM_OBL_RC_ACT 4, land.
+    failsafe = {"ardupilot": {"FS_GCS_ENABLE": 5, "FS_GCS_TIMEOUT": 10.0, "FS_OPTIONS": 0},
+                "px4": {"COM_OBL_RC_ACT": 4}}[v.flavour]
+    # near miss: closer than the distance the agents' filter keeps; collision: the vehicles'
+    # bodies touch. Hook: the flight-safety section of the swarm config (`safety`: d_safe via
+    # `distance`, `vehicle_radius`); without it the emulator's defaults apply.
+    safety = getattr(plan.config, "safety", None)
+    separation = {} if safety is None else {
+        "warn_distance": float(safety.distance),
+        "collision_distance": min(2.0 * float(safety.vehicle_radius), float(safety.distance))}
     return {
         "flavour": v.flavour,
         "origin": {"lat": v.origin.lat, "lon": v.origin.lon, "alt": v.origin.alt},
@@ -345,6 +365,9 @@ def sim_config(plan: RunPlan) -> dict[str, Any]:
              "ports": {"client": plan.ports[i]}}
             for i in range(plan.n)
         ],
+        "faults": to_dict(v.faults),
+        "params": failsafe,
+        "separation": separation,
     }
 
 

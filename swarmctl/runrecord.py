@@ -328,6 +328,18 @@ def final_vehicle_states(root: Path, tail_bytes: int = 1 << 20) -> dict[int, dic
     return out
 
 
+def separation_summary(root: Path) -> dict[str, Any] | None:
+    """The emulator's separation monitor for the run (<run>/separation.json, rewritten every
+    second and at its exit): warn_distance, collision_distance, on_collision, min_distance (m,
+    null before two vehicles flew), min_time (s since the emulator started), min_pair (sysids),
+    near_misses, collisions, open_encounters, current_min, crashed. None when there is none."""
+    try:
+        data = json.loads((Path(root) / "separation.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def vehicles_left_flying(root: Path) -> dict[int, str]:
     """Vehicles whose final ground truth is not 'landed and disarmed': id -> what they were."""
     left = {}

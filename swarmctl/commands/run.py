@@ -5,6 +5,11 @@ at the end (mission complete, --duration, Ctrl-C or SIGTERM)."""
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+FAULT_KEYS = {"loss": ("loss_in", "loss_out"), "loss_in": ("loss_in",),
+              "loss_out": ("loss_out",), "latency": ("latency",), "jitter": ("jitter",),
+              "noise": ("position_noise",), "wind": ("wind",), "die_at": ("die_at",)}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -16,6 +21,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-dir", help="run directory (default runs/<UTC stamp>-<swarm>)")
     parser.add_argument("--no-plots", action="store_true", help="do not write plots at the end")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--fault", metavar="K=V,...",
+                        help="faults the emulator injects on every vehicle, over the config's "
+                             "vehicles.faults, e.g. loss=0.2,latency=0.05,jitter=0.02 (keys: "
+                             "loss (each way), loss_in, loss_out, latency, jitter s, noise m, "
+                             "wind=E:N:U m/s, die_at s)")
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents under real-time round-robin scheduling once airborne "
                              "(auto: from 50 agents, when the host allows it; docs/runtime.md)")
@@ -28,11 +38,58 @@ def run(args: argparse.Namespace) -> int:
         from swarmctl.errors import SwarmctlError
 
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
+    faults = parse_faults(args.fault) if args.fault else None
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
                    duration=args.duration, run_dir=args.run_dir, realtime=args.realtime)
+    if faults:
+        plan = with_faults(plan, faults)
     code = Launch(plan, quiet=args.quiet).run()
     if not args.no_plots:
         from swarmctl.runplots import report
 
         print(report(plan.run_dir))
     return code
+
+
+def parse_faults(text: str) -> dict[str, Any]:
+    """`loss=0.2,latency=0.05,wind=1:0:0` -> the emulator's fault fields (sim.config.Faults)."""
+    from swarmctl.config import ConfigError
+
+    out: dict[str, Any] = {}
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in FAULT_KEYS:
+            from swarmctl.schema import suggest
+
+            raise ConfigError("--fault", key or item, "not a fault" if sep else
+                              "expected KEY=VALUE", suggest(key, list(FAULT_KEYS)) if sep else
+                              "write e.g. --fault loss=0.2,latency=0.05")
+        try:
+            number: Any = ([float(x) for x in value.split(":")] if key == "wind"
+                           else float(value))
+        except ValueError:
+            raise ConfigError("--fault", key, f"{value!r} is not a number",
+                              "write e.g. loss=0.2 (wind=E:N:U)") from None
+        for name in FAULT_KEYS[key]:
+            out[name] = number
+    return out
+
+
+def with_faults(plan, faults: dict[str, Any]):
+    """The plan with `faults` over its config's vehicles.faults (validated as the swarm config
+    validates them), its emulator config written again."""
+    import json
+    from dataclasses import replace
+
+    from sim.config import Faults
+    from swarmctl.config import ConfigError
+    from swarmctl.launch import sim_config, write_run_json
+    from swarmctl.schema import load, to_dict
+
+    v = plan.config.vehicles
+    merged = load(Faults, {**to_dict(v.faults), **faults}, "--fault", error=ConfigError)
+    plan = replace(plan, config=replace(plan.config, vehicles=replace(v, faults=merged)))
+    plan.layout.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
+    write_run_json(plan, {"faults": to_dict(merged)})
+    return plan

@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from sim.config import Faults
 from swarmctl.config import ConfigError, read_yaml
 from swarmctl.link.frames import Origin
 from swarmctl.schema import internal, invalid, load, setting, settings
@@ -192,6 +193,9 @@ class Vehicles:
                                              "(LOCAL_POSITION_NED is the swarm frame)")
     origin: Origin = setting(factory=Origin, doc="the swarm frame's origin (ENU)")
     scatter: Scatter = setting(factory=Scatter, doc="take-off positions")
+    faults: Faults = setting(factory=Faults, doc="faults the emulator injects on every vehicle "
+                                                 "(loss, latency, jitter, noise, wind, die_at; "
+                                                 "docs/emulator.md)")
 
     def __post_init__(self) -> None:
         if self.scatter.radius > self.geofence_radius:
