@@ -60,8 +60,10 @@ LOCAL_REACH = 50_000.0  # m: the flat-earth model's reach around the origin
 class Faults:
     """Faults injected on one vehicle's links and sensors (default: none)."""
 
-    loss_in: float = setting(0.0, ge=0, le=1, doc="probability of losing each datagram the vehicle receives")
-    loss_out: float = setting(0.0, ge=0, le=1, doc="probability of losing each datagram the vehicle sends")
+    loss_in: float = setting(0.0, ge=0, le=1,
+                             doc="probability of losing each datagram the vehicle receives")
+    loss_out: float = setting(0.0, ge=0, le=1,
+                              doc="probability of losing each datagram the vehicle sends")
     latency: float = setting(0.0, ge=0, le=60, units="s",
                              doc="delay of every datagram, each direction")
     jitter: float = setting(0.0, ge=0, le=60, units="s", doc="extra uniform 0..jitter delay")
