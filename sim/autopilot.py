@@ -913,9 +913,9 @@ class Vehicle:
             self.gcs_failsafe = True
             why = (f"no heartbeat from the ground station for {timeout:g} s "
                    f"({'FS_GCS_ENABLE' if not self.px4 else 'NAV_DLL_ACT'} {action})")
-            (self._px4_gcs_lost if self.px4 else self._ardupilot_gcs_lost)(action, why)
+            (self._px4_gcs_lost if self.px4 else self._ardupilot_gcs_lost)(action, why, now)
 
-    def _ardupilot_gcs_lost(self, action: int, why: str) -> None:
+    def _ardupilot_gcs_lost(self, action: int, why: str, now: float) -> None:
         """Copter::failsafe_gcs_on_event: the action, or the exceptions that override it."""
         options = int(self.timing["fs_options"])
         landing = self.mode.behaviour == "land" or (self.mode.behaviour == "rtl"
@@ -946,7 +946,7 @@ class Vehicle:
         if action in (4, 5):  # land (SmartRTL is not emulated: 4 falls back to land)
             if action == 4:
                 self.text(WARNING, "SmartRTL Unavailable, Using Land Mode")
-            self.land_with_pause(why)
+            self.land_with_pause(why, now)
         elif action == 6 and self._land_start()[0] == ACCEPTED:
             self.io.event(self.sysid, "failsafe", f"{why}: AUTO at the landing sequence")
         elif action == 7:
@@ -958,7 +958,7 @@ class Vehicle:
             self.set_mode(self._mode_of("rtl"), "GCS failsafe")
             self.io.event(self.sysid, "failsafe", f"{why}: RTL")
 
-    def _px4_gcs_lost(self, action: int, why: str) -> None:
+    def _px4_gcs_lost(self, action: int, why: str, now: float) -> None:
         """PX4: the GCS connection loss failsafe (NAV_DLL_ACT), in flight only, except in the
         modes COM_DLL_EXCEPT names."""
         self.text(CRITICAL, "Connection to ground station lost")
@@ -998,13 +998,13 @@ class Vehicle:
         else:  # flight termination / disarm: the motors stop, the vehicle falls
             self.arm(False, f"{action} ({why})")
 
-    def land_with_pause(self, why: str) -> None:
+    def land_with_pause(self, why: str, now: float) -> None:
         """LAND that holds LAND_PAUSE s before descending (Copter's set_mode_land_with_pause:
         every failsafe LAND, so a pilot can take over first)."""
         self.set_mode(self._mode_of("land"), why)
         f, i = self.fleet, self.i
         if not f.landed[i]:
-            self.land_pause_until = time.monotonic() + LAND_PAUSE
+            self.land_pause_until = now + LAND_PAUSE
             f.hold_here(i)
         self.io.event(self.sysid, "failsafe", f"{why}: LAND (after a {LAND_PAUSE:g} s pause)")
 

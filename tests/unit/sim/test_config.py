@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sim.config import build, load_file
+from sim.config import build, load_file, to_dict
 from sim.errors import SimError
 from sim.geo import Origin
 
@@ -94,3 +95,64 @@ def test_arbitrary_input_gives_a_config_or_a_sim_error(data):
     except SimError:
         return
     assert 1 <= len(cfg.vehicles) <= 2000
+
+
+def test_a_resolved_config_reads_back_to_itself():
+    data = {"vehicles": [{"sysid": 2, "home": {"east": 1, "north": 2}, "yaw": 90,
+                          "faults": {"loss_in": 0.1}, "rates": {"ATTITUDE": 5}}],
+            "faults": {"latency": 0.05}, "params": {"GUID_TIMEOUT": 4},
+            "separation": {"warn_distance": 3, "on_collision": "crash"}}
+    cfg = build(data, {"vehicles": 3, "faults": {"jitter": 0.01}, "die": [(3, 5.0)]})
+    assert build(json.loads(json.dumps(to_dict(cfg)))) == cfg
+    v1, v2, v3 = cfg.vehicles
+    assert v2.yaw == 90.0 and v2.faults.loss_in == 0.1 and v2.faults.latency == 0.05
+    assert v1.faults.jitter == v2.faults.jitter == 0.01 and v3.faults.die_at == 5.0
+    assert v2.rates == {"ATTITUDE": 5.0} and cfg.separation.on_collision == "crash"
+
+
+def test_signing_keys_per_vehicle_or_for_all_relative_to_the_file(tmp_path):
+    data = {"signing_key": "keys/all.key",
+            "vehicles": [{"sysid": 1}, {"sysid": 2, "signing_key": "/abs/two.key"}]}
+    cfg = build(data, source=str(tmp_path / "sim.yaml"), base_dir=tmp_path)
+    assert [v.signing_key for v in cfg.vehicles] == [
+        (tmp_path / "keys/all.key").resolve(), Path("/abs/two.key")]
+    assert build({"vehicles": 2}).vehicles[0].signing_key is None  # unsigned by default
+    cli = build({"vehicles": [{"sysid": 1}, {"sysid": 2, "signing_key": "/abs/two.key"}]},
+                {"signing_key": "/cli.key"})
+    assert [str(v.signing_key) for v in cli.vehicles] == ["/cli.key", "/abs/two.key"]
+
+
+@pytest.mark.parametrize("data, overrides, message", [
+    ({"separation": {"collision_distance": 3}}, {},
+     "separation.collision_distance: 3 m is more than warn_distance (1 m)"),
+    ({"separation": {"on_collision": "bounce"}}, {}, "separation.on_collision: unknown value"),
+    ({}, {"faults": {"loss_in": 2}}, "command line: faults.loss_in: must be <= 1, got 2"),
+    ({"vehicles": [{"home": {"lat": 47.4}}]}, {}, "vehicles[0].home.lon: missing"),
+    ({"vehicles": [{"home": {"east": 1, "lat": 47.4, "lon": 8.5}}]}, {},
+     "vehicles[0].home.east: mixes metres from the origin with lat/lon"),
+    ({"vehicles": 3000}, {}, "vehicles: must be in 1..2000, got 3000"),
+    ({"vehicles": [{"ports": {"client": 0}}], "base_port": 0}, {},
+     "vehicles[0].ports.client: the companion client port cannot be 0"),
+    ({"params": {"FS_GCS_ENABLE": 1.5}}, {}, "params.FS_GCS_ENABLE: FS_GCS_ENABLE is INT8"),
+    ({"vehicles": [{"sysid": 1}]}, {"vehicles": 300}, "a list holds sysids 1..255"),
+])
+def test_errors_name_the_file_the_field_and_the_fix(data, overrides, message):
+    with pytest.raises(SimError) as err:
+        build(data, overrides, source="run/sim.yaml")
+    assert message in str(err.value) and "; " in str(err.value)
+
+
+def test_a_binary_file_and_yaml_12_floats(tmp_path):
+    (tmp_path / "bin.yaml").write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    with pytest.raises(SimError, match="not a text file"):
+        load_file(tmp_path / "bin.yaml")
+    (tmp_path / "f.yaml").write_text("faults: {latency: 5e-2}\n")
+    assert build(load_file(tmp_path / "f.yaml")).vehicles[0].faults.latency == 0.05
+
+
+def test_the_config_tables_in_the_docs_are_current():
+    from swarmctl.schema import update_docs
+
+    text = (Path(__file__).resolve().parents[3] / "docs/emulator.md").read_text()
+    assert "<!-- schema: sim.config:SimConfig -->" in text
+    assert update_docs(text) == text, "stale: python -m swarmctl.schema docs/emulator.md"
