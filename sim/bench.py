@@ -7,6 +7,11 @@ that arrive. Printed per N: the emulator's CPU % of one core, the achieved LOCAL
 per vehicle (sent, received mean and the slowest vehicle), frames and datagrams/s received,
 ticks/s (of 100) and simulated seconds per wall second, and where the emulator's time goes (from
 its `stats` control command).
+
+`--separation` measures instead, in-process, what the separation monitor costs inside
+Emulator.physics_tick with every vehicle airborne (a 3 m grid drifting at 1 m/s), per tick, next
+to the integration itself; `--signing` what MAVLink 2 signing costs per frame (verifying one
+received, signing the telemetry batch, signing a reply).
 """
 
 from __future__ import annotations
@@ -32,6 +37,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=8.0, help="measurement window per N")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds before measuring")
     parser.add_argument("--cpu", type=int, default=0, help="core the emulator is pinned to")
+    parser.add_argument("--separation", action="store_true",
+                        help="measure the separation monitor in the physics tick (in-process)")
+    parser.add_argument("--signing", action="store_true",
+                        help="measure MAVLink 2 signing per frame (in-process)")
+    parser.add_argument("--ticks", type=int, default=1000,
+                        help="physics ticks per N for --separation")
 
 
 def _bind_block(n: int) -> tuple[int, list[socket.socket]]:
@@ -155,8 +166,136 @@ def measure(n: int, seconds: float, warmup: float, cpu: int) -> dict:
             "share": {k: 100.0 * v / elapsed for k, v in secs.items()}}
 
 
+def _emulator(n: int, run_dir: str, **data):
+    from sim.config import build
+    from sim.server import Emulator
+
+    cfg = build({"vehicles": n, "gcs_port": 0, "local_base": 0, "gcs_local_base": 0,
+                 "base_port": 20000, "truth_rate": 0, **data})
+    e = Emulator(cfg, Path(run_dir))
+    now = time.monotonic()
+    e.dt, e.last_step, e.next_tick = 1.0 / cfg.tick_rate, now, now
+    return e
+
+
+def separation_cost(n: int, ticks: int) -> dict:
+    """CPU per physics tick of the monitor and of the integration, all n vehicles airborne on a
+    3 m grid at 10 m, flying north-east at 1 m/s with +-0.1 m/s each of its own (a formation
+    on the move), measured as the difference of the same ticks with the monitor on and off."""
+    import numpy as np
+
+    from sim.physics import VEL
+
+    def ticks_cpu(monitor: bool) -> tuple[float, dict]:
+        with tempfile.TemporaryDirectory() as d:
+            e = _emulator(n, d)
+            if not monitor:
+                e._separation = lambda now: None
+            f = e.fleet
+            side = int(np.ceil(np.sqrt(n)))
+            k = np.arange(n)
+            f.pos[:] = np.stack([3.0 * (k % side), 3.0 * (k // side), np.full(n, 10.0)], axis=1)
+            f.landed[:] = False
+            f.armed[:] = True
+            jitter = np.random.default_rng(1).uniform(-0.1, 0.1, (n, 3)) * (1, 1, 0)
+            f.v_sp[:] = np.array([0.7, 0.7, 0.0]) + jitter
+            f.ctrl[:] = VEL
+            f.vel[:] = f.v_sp
+            now = time.monotonic()
+            e.last_step = now
+            cpu0 = time.process_time()
+            for _ in range(ticks):
+                now += e.dt
+                e.physics_tick(now)
+            cpu = time.process_time() - cpu0
+            summary = e.separation_summary()
+            e.records.close()
+        return cpu, summary
+
+    off, _ = ticks_cpu(False)
+    on, summary = ticks_cpu(True)
+    return {"n": n, "separation_us": 1e6 * max(0.0, on - off) / ticks,
+            "integration_us": 1e6 * off / ticks,
+            "min_distance": summary["min_distance"], "near_misses": summary["near_misses"]}
+
+
+def signing_cost(n: int = 100, rounds: int = 200) -> dict:
+    """µs per frame: verifying a received signed frame (the gate), the telemetry batch signed
+    vs not (per frame), a pymavlink reply signed vs not."""
+    import numpy as np
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from sim.signing import VehicleSigning, signing_timestamp
+    from sim.telemetry import BY_ID
+
+    key = bytes(range(32))
+    m = mav.MAVLink(None, srcSystem=255, srcComponent=191)
+    m.signing.secret_key, m.signing.sign_outgoing = key, True
+    m.signing.timestamp = signing_timestamp(time.time())
+    frames = [bytes(m.set_position_target_local_ned_encode(0, 1, 1, 1, 3527, 0, 0, 0, 1, 0, 0,
+                                                           0, 0, 0, 0, 0).pack(m))
+              for _ in range(rounds * 10)]
+    v = VehicleSigning(key)
+    t0 = time.perf_counter()
+    for frame in frames:
+        v.check(frame)
+    verify = (time.perf_counter() - t0) / len(frames)
+    out = {"verify_us": 1e6 * verify}
+    with tempfile.TemporaryDirectory() as d:
+        e = _emulator(n, d)
+        idx = np.arange(n)
+        lpn = BY_ID[32]
+        for label in ("unsigned", "signed"):
+            if label == "signed":
+                for vehicle in e.vehicles:
+                    vehicle.signing = VehicleSigning(key)
+                e.signed[:] = True
+            t0 = time.perf_counter()
+            for _ in range(rounds):
+                e._pack_stream(0, lpn, idx, 0)
+            out[f"batch_{label}_us"] = 1e6 * (time.perf_counter() - t0) / (rounds * n)
+            ack = mav.MAVLink_command_ack_message(400, 0, 0, 0, 255, 191)
+            t0 = time.perf_counter()
+            for _ in range(rounds * 10):
+                e._pack(0, 0, ack)
+            out[f"reply_{label}_us"] = 1e6 * (time.perf_counter() - t0) / (rounds * 10)
+        e.records.close()
+    return out
+
+
+def run_separation(sizes: list[int], ticks: int) -> int:
+    print(f"separation monitor inside Emulator.physics_tick, every vehicle airborne (3 m grid "
+          f"flying at 1 m/s), warn 1 m, exact minimum; CPU per tick (monitor: ticks with it minus "
+          f"ticks without), {ticks} ticks per N (shared machine: noisy)")
+    print(f"{'N':>5} {'monitor us/tick':>16} {'integration us/tick':>20} {'% of a 100 Hz tick':>19}"
+          f" {'min sep m':>10}")
+    for n in sizes:
+        r = separation_cost(n, ticks)
+        print(f"{n:>5} {r['separation_us']:>16.0f} {r['integration_us']:>20.0f} "
+              f"{r['separation_us'] / 100:>19.1f} {r['min_distance']:>10.2f}", flush=True)
+    return 0
+
+
+def run_signing() -> int:
+    r = signing_cost()
+    print("MAVLink 2 signing per frame (in-process, shared machine: noisy)")
+    print(f"  verify a received signed frame (gate): {r['verify_us']:.1f} us")
+    print(f"  telemetry batch, LOCAL_POSITION_NED x 100 vehicles: unsigned "
+          f"{r['batch_unsigned_us']:.1f} us/frame, signed {r['batch_signed_us']:.1f} us/frame "
+          f"(+{r['batch_signed_us'] - r['batch_unsigned_us']:.1f})")
+    print(f"  a reply through pymavlink: unsigned {r['reply_unsigned_us']:.1f} us, signed "
+          f"{r['reply_signed_us']:.1f} us (+{r['reply_signed_us'] - r['reply_unsigned_us']:.1f})")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     sizes = [int(x) for x in str(args.vehicles).split(",") if x]
+    if args.separation or args.signing:
+        if args.separation:
+            run_separation(sizes, args.ticks)
+        if args.signing:
+            run_signing()
+        return 0
     print(f"sim bench: {os.cpu_count()} CPUs (shared machine: numbers are noisy); emulator "
           f"pinned to CPU {args.cpu}; default rates (LOCAL_POSITION_NED 50 Hz offboard + GCS link)")
     print(f"{'N':>5} {'CPU%':>6} {'LPN Hz sent':>11} {'recv mean':>9} {'recv min':>8} "

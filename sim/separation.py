@@ -228,7 +228,9 @@ class SeparationMonitor:
     ``update(t, positions, ids)`` once per physics tick with the vehicles to watch (e.g. only
     the airborne ones; ids default to 1..n in row order). ``exact_min`` makes every sample's
     min_distance exact (a widening grid search when no pair is within the warning distance);
-    without it such a sample reports inf. ``finish(t)`` closes the encounters still open.
+    without it such a sample reports inf. It may change between updates (exact every k-th
+    sample): the query of an exact sample starts near the last exact minimum. ``finish(t)``
+    closes the encounters still open.
     """
 
     warn_distance: float
@@ -298,7 +300,8 @@ class SeparationMonitor:
                                                             int(idv[rows[1]]))))
         else:
             smin, spair = math.inf, None
-        self._last_min = smin
+        if self.exact_min or dist.size:  # an exact minimum: where the next query looks
+            self._last_min = smin
         if smin < self.min_distance:
             self.min_distance, self.min_time, self.min_pair = smin, time, spair
         return Sample(time, smin, spair, near, tuple(contacts), tuple(ended))

@@ -33,6 +33,7 @@ import signal
 import socket
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +64,8 @@ HEARTBEAT, HOME_POSITION, MISSION_CURRENT = (BY_ID[0], BY_ID[HOME_POSITION_ID], 
 LATE_TICK = 2.0  # a tick that integrates more than this many tick periods is counted as late
 ORPHAN_LANDING = 180.0  # s: without its launcher, simulate at most this long for the landings
 SETUP_SIGNING_ID = 256
+EXACT_MIN_EVERY = 10  # ticks: the exact minimum separation at 10 Hz (pairs under the warning
+EXACT_MIN_BELOW = 80  # distance every tick); below this many airborne vehicles, every tick
 
 
 BATCH_RECEIVE_FROM = 16  # vehicles: from this fleet size, sockets are read on the tick only
@@ -371,7 +374,13 @@ class Emulator:
         f = self.fleet
         rows = np.flatnonzero(~f.landed & ~self.crashed)
         if rows.size >= 2 or self.monitor.open_pairs():
+            # every pair closer than the warning distance is found every tick; the exact
+            # minimum above it (a widening search: ~3x the cost at 1000 vehicles) at 10 Hz
+            self.monitor.exact_min = (rows.size < EXACT_MIN_BELOW
+                                      or self.stats["ticks"] % EXACT_MIN_EVERY == 0)
             sample = self.monitor.update(now - self.start_mono, f.pos[rows], ids=rows)
+            if not self.monitor.exact_min and not math.isfinite(sample.min_distance):
+                sample = replace(sample, min_distance=self.sep_now)  # the last exact one
             self.sep_now = sample.min_distance
             crash = self.cfg.separation.on_collision == "crash"
             for c in sample.contacts:
