@@ -202,3 +202,33 @@ def test_mavproxy_signing_setup_installs_the_key_on_an_open_vehicle(processes, t
     send("disarm")
     wait_for(lambda: truth(run)["armed"] == "0", 15, "disarmed by the key holder")
     send("exit")
+
+
+def test_the_agents_signed_link_flies_a_signed_vehicle(processes, tmp_path):
+    """swarmctl's agent link (link/vehicle.py) with the vehicle's key file: it signs, the
+    vehicle signs back, and the link's own counters see no refused frame from the vehicle."""
+    from swarmctl.link.config import VehicleConfig
+    from swarmctl.link.vehicle import Origin, Vehicle
+
+    info = start(processes, tmp_path)
+    run, veh, o = tmp_path / "run", info["vehicles"][0], info["origin"]
+    cfg = VehicleConfig(url=veh["url"], sysid=1, heartbeat_timeout=10.0,
+                        peer=f"127.0.0.1:{veh['vehicle_port']}",
+                        signing_key=str(tmp_path / "vehicle-1.key"))
+    v = Vehicle(cfg, Origin(o["lat"], o["lon"], o["alt"]))
+    try:
+        v.wait_heartbeat()
+        v.request_telemetry(20.0)
+        v.set_offboard()
+        v.arm()
+        v.takeoff(2.0)
+        v.wait_until(lambda: v.position is not None and v.position[2] > 1.8, 30, "the climb")
+        v.land()
+        v.wait_until(v.on_ground, 40, "touch-down")
+        counters = v.link_counters()
+    finally:
+        v.close()
+    assert counters.get("unsigned", 0) == 0 and counters.get("badsig", 0) == 0, counters
+    status = control(info["control"], "status 1")["vehicles"][0]
+    assert status["signing"] and not status["refused"], status
+    wait_for(lambda: truth(run)["landed_state"] == "1", 10, "truth.csv to show it landed")
