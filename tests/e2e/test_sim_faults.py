@@ -86,7 +86,8 @@ def test_swarmctl_sim_entry_point_sigint_and_clean_errors(processes, tmp_path):
     out = subprocess.run([sys.executable, "-m", "swarmctl", "sim", "--config", str(bad)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "Traceback" not in out.stderr
-    assert "swarmctl sim: error:" in out.stderr and "'flavour'" in out.stderr
+    assert "swarmctl sim: error:" in out.stderr and "bad.json: flavour: unknown value 'inav'; " \
+        "use one of: ardupilot, px4" in out.stderr
 
 
 def test_mavlogdump_reads_the_tlog(processes, tmp_path):
