@@ -179,43 +179,45 @@ def _emulator(n: int, run_dir: str, **data):
 
 
 def separation_cost(n: int, ticks: int) -> dict:
-    """CPU per physics tick of the monitor and of the integration, all n vehicles airborne on a
-    3 m grid at 10 m, flying north-east at 1 m/s with +-0.1 m/s each of its own (a formation
-    on the move), measured as the difference of the same ticks with the monitor on and off."""
+    """CPU per physics tick of the monitor (the process time of each call inside the tick) and
+    of the rest of the tick (the integration), all n vehicles airborne on a 3 m grid at 10 m,
+    flying north-east at 1 m/s with +-0.1 m/s each of its own (a formation on the move)."""
     import numpy as np
 
     from sim.physics import VEL
 
-    def ticks_cpu(monitor: bool) -> tuple[float, dict]:
-        with tempfile.TemporaryDirectory() as d:
-            e = _emulator(n, d)
-            if not monitor:
-                e._separation = lambda now: None
-            f = e.fleet
-            side = int(np.ceil(np.sqrt(n)))
-            k = np.arange(n)
-            f.pos[:] = np.stack([3.0 * (k % side), 3.0 * (k // side), np.full(n, 10.0)], axis=1)
-            f.landed[:] = False
-            f.armed[:] = True
-            jitter = np.random.default_rng(1).uniform(-0.1, 0.1, (n, 3)) * (1, 1, 0)
-            f.v_sp[:] = np.array([0.7, 0.7, 0.0]) + jitter
-            f.ctrl[:] = VEL
-            f.vel[:] = f.v_sp
-            now = time.monotonic()
-            e.last_step = now
-            cpu0 = time.process_time()
-            for _ in range(ticks):
-                now += e.dt
-                e.physics_tick(now)
-            cpu = time.process_time() - cpu0
-            summary = e.separation_summary()
-            e.records.close()
-        return cpu, summary
+    with tempfile.TemporaryDirectory() as d:
+        e = _emulator(n, d)
+        spent = [0.0]
+        monitor = e._separation
 
-    off, _ = ticks_cpu(False)
-    on, summary = ticks_cpu(True)
-    return {"n": n, "separation_us": 1e6 * max(0.0, on - off) / ticks,
-            "integration_us": 1e6 * off / ticks,
+        def timed(now: float) -> None:
+            t0 = time.process_time()
+            monitor(now)
+            spent[0] += time.process_time() - t0
+
+        e._separation = timed
+        f = e.fleet
+        side = int(np.ceil(np.sqrt(n)))
+        k = np.arange(n)
+        f.pos[:] = np.stack([3.0 * (k % side), 3.0 * (k // side), np.full(n, 10.0)], axis=1)
+        f.landed[:] = False
+        f.armed[:] = True
+        jitter = np.random.default_rng(1).uniform(-0.1, 0.1, (n, 3)) * (1, 1, 0)
+        f.v_sp[:] = np.array([0.7, 0.7, 0.0]) + jitter
+        f.ctrl[:] = VEL
+        f.vel[:] = f.v_sp
+        now = time.monotonic()
+        e.last_step = now
+        cpu0 = time.process_time()
+        for _ in range(ticks):
+            now += e.dt
+            e.physics_tick(now)
+        cpu = time.process_time() - cpu0
+        summary = e.separation_summary()
+        e.records.close()
+    return {"n": n, "separation_us": 1e6 * spent[0] / ticks,
+            "integration_us": 1e6 * (cpu - spent[0]) / ticks,
             "min_distance": summary["min_distance"], "near_misses": summary["near_misses"]}
 
 
@@ -265,8 +267,8 @@ def signing_cost(n: int = 100, rounds: int = 200) -> dict:
 
 def run_separation(sizes: list[int], ticks: int) -> int:
     print(f"separation monitor inside Emulator.physics_tick, every vehicle airborne (3 m grid "
-          f"flying at 1 m/s), warn 1 m, exact minimum; CPU per tick (monitor: ticks with it minus "
-          f"ticks without), {ticks} ticks per N (shared machine: noisy)")
+          f"flying at 1 m/s), warn 1 m; CPU per tick, {ticks} ticks per N (shared machine: "
+          "noisy)")
     print(f"{'N':>5} {'monitor us/tick':>16} {'integration us/tick':>20} {'% of a 100 Hz tick':>19}"
           f" {'min sep m':>10}")
     for n in sizes:
