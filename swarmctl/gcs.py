@@ -93,6 +93,7 @@ class GcsOptions:
     lost_after: float = 3.0  # s without a status of a once-alive agent -> lost
     record_states: bool = True
     exit_when_done: bool = True
+    credentials: Path | None = None  # its Zenoh credential file (identity gcs); None: open bus
 
 
 @dataclass
@@ -201,8 +202,8 @@ class GroundStation:
             self.drops.drop(str(exc))
             return
         view = self.agents.get(s.id)
-        if view is None:
-            self.drops.drop(f"status of unknown agent {s.id}")
+        if view is None or self.keys.agent_of(key) != s.id:
+            self.drops.drop(f"status of agent {s.id} on key {key}")
             return
         view.status, view.status_rx = s, time.time()
         view.was_airborne |= s.phase in AIRBORNE_PHASES
@@ -512,8 +513,14 @@ class GroundStation:
         signal.signal(signal.SIGHUP, self._on_hangup)
         hangup_with_parent()
         sys.setswitchinterval(0.0005)  # callbacks must not wait behind the main thread
+        security = None
+        if self.options.credentials is not None:  # docs/security.md: the one commanding identity
+            from swarmctl.bus.policy import GCS
+            from swarmctl.bus.security import SessionSecurity
+
+            security = SessionSecurity.load(GCS, self.options.credentials)
         with open_bus(self.bus_config(), check=bool(self.options.connect),
-                      what="the ground station") as bus:
+                      what="the ground station", security=security) as bus:
             self.bus = bus
             # Poses (the agents' states a few times a second, sampled on common ticks: the
             # full-rate states cost too much in Python) and statuses go into rings drained once
@@ -528,7 +535,8 @@ class GroundStation:
                 self._publish_mode()
                 self.recorder.event("gcs-ready", listen=list(self.options.listen),
                                     connect=list(self.options.connect),
-                                    bus_mode=self.options.bus_mode, mission=self.mission.name)
+                                    bus_mode=self.options.bus_mode, mission=self.mission.name,
+                                    identity=security.identity if security else None)
                 if ready_file is not None:
                     ready_file.write_text(json.dumps({"listen": list(self.options.listen),
                                                       "pid": os.getpid()}) + "\n")

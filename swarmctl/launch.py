@@ -7,6 +7,12 @@ settings file per agent with only its row, the emulator config). `Launch.run` th
 processes (each its own process group, logs in <run>/logs/), waits for readiness with progress,
 supervises (a crashed process is reported and the swarm is put on hold), and on Ctrl-C/SIGTERM or
 at the end of the duration lands the swarm and stops everything, in waves, with no orphans.
+
+Security (docs/security.md), on unless the config's `security: {enabled: false}` or `--insecure`:
+`prepare` writes the run's secrets in <run>/security/ before anything starts (a Zenoh credential
+per identity: router, gcs, agent-<i>, operator; a signing key per vehicle) and gives each process
+its own; every session authenticates and the router and the agents enforce the access policy.
+Each agent's vehicle link is locked to its vehicle's own port (`vehicle.peer`) in every run.
 """
 
 from __future__ import annotations
@@ -35,6 +41,13 @@ from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
+# MAVLink 2 signing of the agent-vehicle links. A secured run always writes one key per vehicle
+# (<run>/security/mavlink/vehicle-<i>.key); the launcher hands them to the agents
+# (`vehicle.signing_key`) and to the emulator (`signing_key` of each vehicle in sim.json) only
+# with this switch on, which needs an emulator that verifies and signs: a signing agent drops
+# every unsigned frame of its vehicle, so against an emulator that does not sign it would never
+# see its telemetry. Off until the emulator side of signing (sim/signing.py) is wired in.
+VEHICLE_SIGNING = False
 
 
 class LaunchError(SwarmctlError):
@@ -170,6 +183,8 @@ class RunPlan:
     duration: float | None
     bus_ports: tuple[int, ...] = ()  # peer mode: agent i's Zenoh session listens on bus_ports[i-1]
     realtime: int = 0  # agents' SCHED_RR priority in flight (the emulator's is one above); 0 = off
+    vehicle_ports: tuple[int, ...] = ()  # vehicle i sends from (binds) vehicle_ports[i-1]
+    insecure: str = ""  # why the bus runs without security ("" = secured, the default)
 
     @property
     def n(self) -> int:
@@ -185,12 +200,53 @@ class RunPlan:
         bus = self.config.bus
         return bus.connect if bus.mode == "client" and bus.connect else (self.hub,)
 
+    @property
+    def secure(self) -> bool:
+        return not self.insecure
+
+    @property
+    def security_dir(self) -> Path:
+        return self.run_dir / "security"
+
+    def credential(self, identity: str) -> Path:
+        """The Zenoh credential file of ``identity`` (bus/credentials.py writes it there)."""
+        return (self.security_dir / "zenoh" / f"{identity}.json").resolve()
+
+    def vehicle_key(self, i: int) -> Path:
+        """Vehicle i's MAVLink signing key file (link/signing.py writes it there)."""
+        return (self.security_dir / "mavlink" / f"vehicle-{i}.key").resolve()
+
+
+def check_secure_bus(config: SwarmConfig) -> None:
+    """Refuse a bus the launcher cannot secure: it gives its per-run credentials to the router
+    it starts, never to an external one, and secures one host with user/password (TLS across
+    hosts is set up by hand, docs/security.md)."""
+    off = "or run it without security (`security: {enabled: false}` or --insecure)"
+    if config.bus.connect:
+        raise LaunchError(
+            f"{config.source}: bus.connect: {list(config.bus.connect)}: `swarmctl run` creates "
+            "each run's credentials for the router it starts, and an external router cannot "
+            "check them; fix: remove bus.connect, or secure that router yourself "
+            f"(docs/security.md) {off}")
+    if config.bus.hub and not config.bus.hub.startswith("tcp/"):
+        raise LaunchError(
+            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures a one-host "
+            "swarm on tcp/ endpoints with per-run user/password; fix: give a tcp/ hub; for TLS "
+            f"across hosts start the processes by hand (docs/security.md) {off}")
+
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: Design | None = None,
-            runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
+            runs_base: str | Path = "runs", realtime: str = "auto",
+            insecure: bool = False) -> RunPlan:
+    """``insecure``: no authentication nor access control on the bus (`--insecure`), as the
+    config's ``security: {enabled: false}``."""
     config = load_swarm(config_path)
+    why_insecure = ("--insecure" if insecure else "" if config.security.enabled
+                    else f"{config.source}: security.enabled: false")
+    if not why_insecure:
+        check_secure_bus(config)
     mpath = Path(mission_path) if mission_path else config.mission
     if design is None:
         design = compute_design(config.formation)
@@ -212,8 +268,10 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     root.mkdir(parents=True, exist_ok=True)
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
-    plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration,
-                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz))
+    udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
+    plan = RunPlan(config, mission, design, root, hub, homes, tuple(udp[:n]), duration,
+                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz),
+                   tuple(udp[n:]), why_insecure)
     write_run_dir(plan, config_path, mpath if mode is None else None)
     return plan
 
@@ -232,12 +290,17 @@ def agent_settings(plan: RunPlan, i: int):
         bus = neighbour_mesh(plan, i, row.neighbours)
     else:
         bus = BusConfig(mode=cfg.bus.mode, connect=tuple(cfg.bus.connect or (plan.hub,)))
+    from swarmctl.bus.policy import agent_identity
+
+    # the vehicle's own port: the only sender its link accepts (docs/security.md)
+    peer = f"127.0.0.1:{plan.vehicle_ports[i - 1]}" if plan.vehicle_ports else None
+    key = str(plan.vehicle_key(i)) if plan.secure and VEHICLE_SIGNING else None
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
         vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
                               sysid=i, heartbeat_timeout=10.0 + 0.2 * plan.n,
-                              command_timeout=3.0 + 0.05 * plan.n),
+                              command_timeout=3.0 + 0.05 * plan.n, peer=peer, signing_key=key),
         bus=bus,
         stale_after=c.stale_after, max_speed=v.speed_limit,
         altitude=v.altitude + v.altitude_step * (i - 1),
@@ -252,6 +315,7 @@ def agent_settings(plan: RunPlan, i: int):
         nice=agent_nice(plan.n), realtime=0,
         gcs_lost_after=cfg.failsafe.gcs_lost_after, gcs_land_after=cfg.failsafe.gcs_land_after,
         reacquire_speed=cfg.failsafe.reacquire_speed,
+        credentials=str(plan.credential(agent_identity(i))) if plan.secure else None,
     )
 
 
@@ -319,17 +383,55 @@ def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
 def sim_config(plan: RunPlan) -> dict[str, Any]:
     """The emulator config (docs/emulator.md): scattered homes, one client port per vehicle."""
     v = plan.config.vehicles
+    vehicles = []
+    for i in range(plan.n):
+        entry: dict[str, Any] = {
+            "sysid": i + 1,
+            "home": {"east": float(plan.homes[i, 0]), "north": float(plan.homes[i, 1]), "up": 0.0},
+            "ports": {"client": plan.ports[i]}}
+        if plan.vehicle_ports:  # its own port, fixed: the agent's link accepts only that one
+            entry["ports"]["local"] = plan.vehicle_ports[i]
+        if plan.secure and VEHICLE_SIGNING:
+            entry["signing_key"] = str(plan.vehicle_key(i + 1))
+        vehicles.append(entry)
     return {
         "flavour": v.flavour,
         "origin": {"lat": v.origin.lat, "lon": v.origin.lon, "alt": v.origin.alt},
         "gcs_port": 0, "local_base": 0, "gcs_local_base": 0,
-        "vehicles": [
-            {"sysid": i + 1,
-             "home": {"east": float(plan.homes[i, 0]), "north": float(plan.homes[i, 1]), "up": 0.0},
-             "ports": {"client": plan.ports[i]}}
-            for i in range(plan.n)
-        ],
+        "vehicles": vehicles,
     }
+
+
+def write_security(plan: RunPlan) -> None:
+    """The run's secrets, before anything starts (docs/security.md): in <run>/security/ (0700),
+    a Zenoh credential per identity (its password, the run's Zenoh id, the dictionary of who
+    may link to it and its access control, generated from the policy for the run's topology)
+    and a MAVLink signing key per vehicle, each file 0600. A reused run directory gets new ones."""
+    from swarmctl.bus.credentials import create_run_credentials
+    from swarmctl.bus.policy import Policy, Topology
+    from swarmctl.link.signing import create_vehicle_keys
+    from swarmctl.private_files import private_dir
+
+    rows = plan.design.agents
+    policy = Policy.for_swarm(plan.config.name, [r.id for r in rows],
+                              {r.id: r.neighbours for r in rows})
+    topology = Topology.router_mesh(policy, mesh=plan.config.bus.mode == "peer")
+    private_dir(plan.security_dir)
+    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True)
+    create_vehicle_keys(plan.security_dir / "mavlink", [r.id for r in rows], overwrite=True)
+
+
+def security_record(plan: RunPlan) -> dict[str, Any]:
+    """What run.json says about the run's security (the tools find the operator's file here)."""
+    from swarmctl.bus.policy import GCS, OPERATOR
+
+    if not plan.secure:
+        return {"enabled": False, "why": plan.insecure,
+                "note": f"NO SECURITY: anyone who reaches {plan.endpoints[0]} commands the swarm",
+                "vehicle_signing": False, "vehicle_peer_lock": bool(plan.vehicle_ports)}
+    return {"enabled": True, "dir": str(plan.security_dir.resolve()),
+            "operator": str(plan.credential(OPERATOR)), "gcs": str(plan.credential(GCS)),
+            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports)}
 
 
 def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | None) -> None:
@@ -341,6 +443,8 @@ def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | N
         shutil.copyfile(mission_path, plan.run_dir / "mission.yaml")
     lay.design.write_text(json.dumps(plan.design.to_json(), indent=1) + "\n")
     lay.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
+    if plan.secure:
+        write_security(plan)
     for i in range(1, plan.n + 1):
         agent_settings(plan, i).write(lay.agent_settings(i))
     write_run_json(plan, {"state": "prepared"})
@@ -357,6 +461,7 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
         "control_period": 1.0 / plan.config.control.rate_hz,
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
         "speed_limit": plan.config.vehicles.speed_limit,
+        "security": security_record(plan),
         **extra,
     })
     lay.run_json.write_text(json.dumps(old, indent=1) + "\n")
@@ -404,8 +509,13 @@ class Launch:
         return not (bus.mode == "client" and bus.connect)
 
     def router_args(self) -> list[str]:
-        return [PY, "-m", "swarmctl", "router", "--listen", self.plan.hub, "--swarm",
+        from swarmctl.bus.policy import ROUTER
+
+        args = [PY, "-m", "swarmctl", "router", "--listen", self.plan.hub, "--swarm",
                 self.plan.config.name, "--ready-file", str(self.plan.layout.router_ready)]
+        if self.plan.secure:
+            args += ["--credentials", str(self.plan.credential(ROUTER))]
+        return args
 
     def gcs_args(self) -> list[str]:
         lay = self.plan.layout
@@ -417,6 +527,10 @@ class Launch:
         args += ["--bus-mode", "client"]
         if self.own_router:
             args += ["--connect", self.plan.hub]
+        if self.plan.secure:
+            from swarmctl.bus.policy import GCS
+
+            args += ["--credentials", str(self.plan.credential(GCS))]
         if (self.plan.run_dir / "mission.yaml").is_file():
             args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
         else:
@@ -468,6 +582,7 @@ class Launch:
         client: GcsClient | None = None
         try:
             self.say(f"run dir {self.plan.run_dir}")
+            self._say_security()
             self.say(f"starting emulator ({self.plan.n} vehicles)")
             self.sup.start("sim", self.sim_args())
             self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
@@ -484,7 +599,7 @@ class Launch:
             self.say("starting ground station")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
-            client = GcsClient.open(self.plan.config.name, self.plan.endpoints)
+            client = self._open_client()
             self._start_agents(client)
             t_started = time.time()
             write_run_json(self.plan, {"state": "running", "started": t0,
@@ -511,6 +626,34 @@ class Launch:
             })
         self.say(f"run {outcome}: {self.stop_reason}")
         return 0 if outcome == "completed" and not self.crashes else 1
+
+    def _say_security(self) -> None:
+        """One line on the run's security; without it, a loud note (on stderr even when quiet)."""
+        rec = security_record(self.plan)
+        if not rec["enabled"]:
+            note = (f"launcher: WARNING: {rec['note']} (security off: {rec['why']}); "
+                    "see docs/security.md")
+            print(note, file=sys.stderr, flush=True)
+            return
+        self.say(f"security: bus authenticated, access policy at the router and the agents; "
+                 f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
+                 "locked to their vehicles" + ("; signed" if rec["vehicle_signing"] else
+                                               " (MAVLink signing off: the emulator does not "
+                                               "verify signatures yet)"))
+
+    def _open_client(self):
+        """The launcher's session: the operator's (status, requests to the GCS), and it holds
+        the GCS's credential for the direct LAND/HOLD when the GCS does not answer."""
+        from swarmctl.bus.policy import GCS, OPERATOR
+        from swarmctl.bus.security import SessionSecurity
+        from swarmctl.gcs_client import GcsClient
+
+        security = commander = None
+        if self.plan.secure:
+            security = SessionSecurity.load(OPERATOR, self.plan.credential(OPERATOR))
+            commander = SessionSecurity.load(GCS, self.plan.credential(GCS))
+        return GcsClient.open(self.plan.config.name, self.plan.endpoints, security=security,
+                              commander=commander)
 
     def _stop_all(self, outcome: str) -> str:
         """Stop every process (agents first: asked to stop, each lands its vehicle before it

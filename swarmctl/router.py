@@ -4,6 +4,10 @@ Every process of a run reaches every other through it (the agents also link to t
 directly), so it must outlive any one of them: the ground station can crash or restart and
 ``swarmctl land`` still reaches every agent. It routes only; it holds no swarm state.
 
+With ``credentials`` (identity ``router``, docs/security.md) it authenticates every session
+that links to it against its dictionary and enforces the access policy on each link (its
+``access_control``): the one place where the GCS, the agents and the tools are all checked.
+
 It stops on SIGTERM/SIGINT. On SIGHUP (its launcher died: the launcher's children get one) it
 keeps routing while any agent or ground station of the swarm is still present, so they can land
 and report, and exits once they have all gone for ``linger`` s (bounded by ``orphan_limit``).
@@ -21,6 +25,7 @@ from pathlib import Path
 from swarmctl.bus.config import BusConfig
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.presence import AgentPresence
+from swarmctl.bus.security import SessionSecurity
 from swarmctl.bus.session import open_bus
 from swarmctl.threads import hangup_with_parent
 
@@ -29,9 +34,11 @@ class Router:
     """One router session for swarm `swarm`, listening on `listen`."""
 
     def __init__(self, swarm: str, listen: tuple[str, ...], status_every: float = 10.0,
-                 linger: float = 3.0, orphan_limit: float = 300.0) -> None:
+                 linger: float = 3.0, orphan_limit: float = 300.0,
+                 security: SessionSecurity | None = None) -> None:
         self.keys = SwarmKeys(swarm)
         self.config = BusConfig(mode="router", listen=listen)
+        self.security = security
         self.status_every, self.linger, self.orphan_limit = status_every, linger, orphan_limit
         self.stop = threading.Event()
         self.orphaned_at: float | None = None
@@ -49,10 +56,12 @@ class Router:
         for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
             signal.signal(signum, self._on_signal)
         hangup_with_parent()
-        with open_bus(self.config, check=False, what="the swarm's router") as bus:
+        with open_bus(self.config, check=False, what="the swarm's router",
+                      security=self.security) as bus:
             bus.token(self.keys.alive_router)
             presence = AgentPresence(bus, self.keys)
-            ready = {"listen": list(self.config.listen_endpoints), "pid": os.getpid()}
+            ready = {"listen": list(self.config.listen_endpoints), "pid": os.getpid(),
+                     "identity": self.security.identity if self.security else None}
             if ready_file is not None:
                 ready_file.write_text(json.dumps(ready) + "\n")
             print(f"ROUTER READY {json.dumps(ready)}", flush=True)

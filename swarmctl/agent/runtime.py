@@ -195,7 +195,13 @@ class AgentRuntime:
     # ---------------------------------------------------------------- bus
     def _open_bus(self, closing: contextlib.ExitStack) -> None:
         t0 = time.perf_counter()
-        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}")
+        security = None
+        if self.s.credentials is not None:  # its identity: agent-<id> (docs/security.md)
+            from swarmctl.bus.policy import agent_identity
+            from swarmctl.bus.security import SessionSecurity
+
+            security = SessionSecurity.load(agent_identity(self.s.id), self.s.credentials)
+        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}", security=security)
         closing.callback(bus.close)
         self.startup["session_open"] = time.perf_counter() - t0
         keys, i = self.keys, self.s.id
@@ -209,7 +215,8 @@ class AgentRuntime:
         bus.subscribe(keys.agent_cmd(i), self._on_command)
         bus.token(keys.alive_agent(i))
         self.log(f"bus {self.s.bus.mode} open in {self.startup['session_open'] * 1e3:.1f} ms, "
-                 f"neighbours {list(self.s.row.neighbours)}")
+                 f"neighbours {list(self.s.row.neighbours)}, "
+                 + (f"authenticated as {security.identity}" if security else "NO authentication"))
 
     def _on_mode(self, _key: str, payload: bytes) -> None:
         try:

@@ -122,6 +122,8 @@ class AgentSettings:
     reacquire_speed: float = setting(0.0, ge=0, units="m/s",
                                      doc="speed limit right after a forced hold ends, ramping "
                                          "up to max_speed over 5 s; 0: no ramp")
+    credentials: str | None = setting(None, doc="its Zenoh credential file (identity agent-ID, "
+                                                "docs/security.md); null: no authentication")
 
     def __post_init__(self) -> None:
         if self.stale_after < self.control_period:

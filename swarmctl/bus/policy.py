@@ -236,9 +236,9 @@ class Topology:
 
     @classmethod
     def neighbour_mesh(cls, policy: Policy) -> Topology:
-        """The launcher's default: the GCS is a router every other session connects to; agent i
-        also accepts links from its neighbours with higher ids (it connects to the lower ones).
-        The router relays for its clients (the operator's tools), not between agent peers."""
+        """The GCS is a router every other session connects to; agent i also accepts links from
+        its neighbours with higher ids (it connects to the lower ones). The router relays for
+        its clients (the operator's tools), not between agent peers."""
         if policy.neighbours is None:
             raise BusError("Topology.neighbour_mesh needs the policy's neighbour lists")
         agents = [agent_identity(i) for i in policy.agents]
@@ -246,6 +246,22 @@ class Topology:
         for i, nb in policy.neighbours:
             accepts[agent_identity(i)] = frozenset(agent_identity(j) for j in nb if j > i)
         return cls(accepts, {GCS: frozenset({OPERATOR})})
+
+    @classmethod
+    def router_mesh(cls, policy: Policy, mesh: bool = True) -> Topology:
+        """The launcher's: the swarm's router process (``swarmctl router``, identity
+        ``router``) accepts everyone, the GCS and the tools as clients and the agents as
+        peers, and relays between them (it outlives a crashed GCS); with ``mesh`` (bus mode
+        peer) agent i also accepts links from its neighbours with higher ids (it connects to
+        the lower ones), without ``mesh`` (bus mode client) the agents are clients too."""
+        everyone = frozenset(i for i in policy.identities if i != ROUTER)
+        accepts: dict[str, frozenset[str]] = {ROUTER: everyone}
+        if mesh:
+            if policy.neighbours is None:
+                raise BusError("Topology.router_mesh needs the policy's neighbour lists")
+            for i, nb in policy.neighbours:
+                accepts[agent_identity(i)] = frozenset(agent_identity(j) for j in nb if j > i)
+        return cls(accepts, {ROUTER: everyone})
 
     @classmethod
     def hub(cls, policy: Policy) -> Topology:

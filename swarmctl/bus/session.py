@@ -221,7 +221,7 @@ def connect(config: BusConfig, check: bool = True, what: str = "the bus",
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        if security is not None:
+        if security is not None and config.connect:  # refused by what it connects to
             raise security.refused(config.connect, exc) from None
         raise BusError(
             f"{what}: cannot open a Zenoh {config.mode} session (connect={list(config.connect)}, "

@@ -1,12 +1,19 @@
 """Finding the running swarm for `swarmctl mode/status/land`: --run DIR, or --connect + --swarm,
 or the newest running run directory under runs/. A run whose run.json still says `running` but
-whose processes are gone (its launcher was killed) is reported as such, not as a bus error."""
+whose processes are gone (its launcher was killed) is reported as such, not as a bus error.
+
+Identity (docs/security.md): the commands speak as the run's `operator`, whose credential file
+run.json names (<run>/security/zenoh/operator.json); `--credentials FILE` gives it for a swarm
+found by --connect (a remote one), or overrides it. Where the caller can also read the run's
+GCS credential (the run's owner, on its host), `swarmctl land` may command the agents directly
+when the GCS does not answer (gcs_client.py)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from swarmctl.errors import SwarmctlError
@@ -17,14 +24,28 @@ def add_target_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", help="Zenoh endpoint of the swarm's hub/router")
     parser.add_argument("--swarm", help="swarm name (with --connect)")
     parser.add_argument("--timeout", type=float, default=3.0, help="reply timeout, s")
+    parser.add_argument("--credentials", metavar="FILE",
+                        help="the operator's Zenoh credential file (default: the one the run's "
+                             "run.json names; needed with --connect to a secured swarm)")
 
 
-def resolve_target(args: argparse.Namespace) -> tuple[str, tuple[str, ...]]:
-    """(swarm name, connect endpoints) of the swarm the command talks to."""
+@dataclass(frozen=True)
+class Target:
+    """The swarm a command talks to, and the credential files it speaks with (None: none)."""
+
+    swarm: str
+    connect: tuple[str, ...]
+    operator: Path | None = None
+    gcs: Path | None = None  # the run's GCS credential, for the direct LAND (if readable)
+
+
+def resolve_target(args: argparse.Namespace) -> Target:
+    """The swarm the command talks to, and as whom."""
+    given = Path(args.credentials) if getattr(args, "credentials", None) else None
     if args.connect:
         if not args.swarm:
             raise SwarmctlError("--connect needs --swarm NAME (the `name:` of the swarm config)")
-        return args.swarm, (args.connect,)
+        return Target(args.swarm, (args.connect,), given)
     if args.run:
         run_json = Path(args.run) / "run.json"
         if not run_json.is_file():
@@ -39,7 +60,11 @@ def resolve_target(args: argparse.Namespace) -> tuple[str, tuple[str, ...]]:
         run_json = running[-1]
     info = json.loads(run_json.read_text())
     _check_alive(run_json, info)
-    return info["swarm"], (info["hub"],)
+    sec = info.get("security") or {}
+    if not sec.get("enabled"):
+        return Target(info["swarm"], (info["hub"],), given)
+    operator = given or Path(sec["operator"])
+    return Target(info["swarm"], (info["hub"],), operator, Path(sec["gcs"]))
 
 
 def _alive(pid: object) -> bool:
@@ -81,7 +106,30 @@ def _state(path: Path) -> str:
 
 
 def open_client(args: argparse.Namespace):
+    """A GcsClient as the run's operator (or without credentials on an open bus); a refusal
+    says which file to pass."""
+    from swarmctl.bus.errors import BusError, SecurityError
+    from swarmctl.bus.policy import GCS, OPERATOR
+    from swarmctl.bus.security import SessionSecurity, refusal
     from swarmctl.gcs_client import GcsClient
 
-    swarm, connect = resolve_target(args)
-    return GcsClient.open(swarm, connect, timeout=args.timeout)
+    target = resolve_target(args)
+    security = commander = None
+    if target.operator is not None:
+        security = SessionSecurity.load(OPERATOR, target.operator)
+    if target.gcs is not None:
+        try:  # only the run's owner can read it (0600): anyone else asks the GCS
+            commander = SessionSecurity.load(GCS, target.gcs)
+        except SecurityError:
+            commander = None
+    try:
+        return GcsClient.open(target.swarm, target.connect, timeout=args.timeout,
+                              security=security, commander=commander)
+    except SecurityError:
+        raise
+    except BusError as exc:
+        if security is not None:
+            raise
+        raise refusal(None, target.connect, exc,
+                      "--credentials FILE: the operator's, <run>/security/zenoh/operator.json "
+                      "of that run") from None

@@ -21,6 +21,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="Zenoh endpoint to connect to (a router), repeatable")
     parser.add_argument("--bus-mode", choices=("peer", "router", "client"), default=None,
                         help="peer hub (default with --listen), router, or client of a router")
+    parser.add_argument("--credentials", metavar="FILE",
+                        help="its Zenoh credential file (identity gcs, docs/security.md); "
+                             "without: no authentication")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     # Silence before an airborne agent counts as lost: 3 s, longer for big swarms on one host.
     lost_after = max(3.0, 6.0 / config.control.status_hz, 0.1 * n)
     options = GcsOptions(run_dir=Path(args.run_dir), listen=listen, connect=connect,
-                         bus_mode=mode, lost_after=lost_after)
+                         bus_mode=mode, lost_after=lost_after,
+                         credentials=Path(args.credentials) if args.credentials else None)
     gcs = GroundStation(config, design, mission, options)
     return gcs.run(ready_file=RunLayout(Path(args.run_dir)).gcs_ready)
 

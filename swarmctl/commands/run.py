@@ -19,6 +19,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents under real-time round-robin scheduling once airborne "
                              "(auto: from 50 agents, when the host allows it; docs/runtime.md)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="no authentication nor access control on the bus: anyone who "
+                             "reaches it commands the swarm (as `security: {enabled: false}`; "
+                             "docs/security.md)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
 
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
-                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime)
+                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime,
+                   insecure=args.insecure)
     code = Launch(plan, quiet=args.quiet).run()
     if not args.no_plots:
         from swarmctl.runplots import report

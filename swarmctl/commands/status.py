@@ -24,29 +24,38 @@ class _Collector:
 
         self.states: dict[int, object] = {}
         self.status: dict[int, object] = {}
+        self.dropped = 0  # malformed payloads, and any about another agent than its key's
         self.lock = threading.Lock()
+        keys = client.keys
 
-        def on_state(_key: str, payload: bytes) -> None:
+        def on_state(key: str, payload: bytes) -> None:
             try:
                 s = decode_state(payload)
             except DecodeError:
-                return
+                s = None
             with self.lock:
-                self.states[s.id] = s
+                if s is None or keys.agent_of(key) != s.id:
+                    self.dropped += 1
+                else:
+                    self.states[s.id] = s
 
-        def on_status(_key: str, payload: bytes) -> None:
+        def on_status(key: str, payload: bytes) -> None:
             try:
                 s = decode_status(payload)
             except DecodeError:
-                return
+                s = None
             with self.lock:
-                self.status[s.id] = s
+                if s is None or keys.agent_of(key) != s.id:
+                    self.dropped += 1
+                else:
+                    self.status[s.id] = s
 
         client.bus.subscribe(client.keys.all_poses, on_state)
         client.bus.subscribe(client.keys.all_status, on_status)
 
 
-def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
+def table(summary: dict | None, states: dict, status: dict, now: float,
+          dropped: int = 0) -> str:
     lines = []
     if summary:
         err, size = summary.get("shape_error"), summary.get("size")
@@ -75,6 +84,9 @@ def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
                      f"{pos[2]:6.2f} {speed:6.2f} {age:5.2f} {clips:>11} {stale:<10} {lat}")
     if clipped:
         lines.append("note: clips (speed/fence) are per-agent and distort the shape; lower kappa")
+    if dropped:
+        lines.append(f"note: {dropped} payload(s) dropped: malformed, or about another agent "
+                     "than their key's")
     return "\n".join(lines)
 
 
@@ -86,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         while True:
             summary = client.ping()
             with col.lock:
-                text = table(summary, dict(col.states), dict(col.status), time.time())
+                text = table(summary, dict(col.states), dict(col.status), time.time(),
+                             col.dropped)
             if args.watch:
                 print("\x1b[2J\x1b[H", end="")
             print(text, flush=True)

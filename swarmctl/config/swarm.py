@@ -248,6 +248,16 @@ class Failsafe:
                           "make it at least 2 s")
 
 
+@settings
+class Security:
+    """Who may use the run's bus (docs/security.md): on by default, `swarmctl run` creates
+    per-run credentials, every process authenticates and the access policy is enforced."""
+
+    enabled: bool = setting(True, doc="per-run Zenoh credentials and access control; false "
+                                      "(or `swarmctl run --insecure`): anyone who reaches the "
+                                      "bus commands the swarm")
+
+
 def _zenoh_endpoints(endpoints: tuple[str, ...]) -> None:
     for k, ep in enumerate(endpoints):
         if "/" not in ep:
@@ -295,6 +305,8 @@ class SwarmConfig:
                                                        "failsafe")
     mission: Path | None = setting(None, doc="default mission of `swarmctl run`, relative to "
                                              "this file")
+    security: Security = setting(factory=Security, doc="authentication and access control on "
+                                                       "the bus")
     source: str = internal("")
 
 

@@ -97,17 +97,32 @@ def bad_inputs(run_dir: Path) -> dict:
 
     info = json.loads((run_dir / "run.json").read_text())
     keys = SwarmKeys(info["swarm"])
-    # a client of the GCS's router, as every tool is (the router serves clients; it does not
-    # broker between peers, so a peer linked only to the hub would reach no agent)
-    with open_bus(BusConfig(mode="client", connect=(info["hub"],))) as s:
+    # clients of the swarm's router, as every tool is (the router serves clients; it does not
+    # broker between peers, so a peer linked only to the hub would reach no agent). The bus is
+    # secured: the garbage comes from a session holding agent 2's credential (a buggy agent 2:
+    # the only keys it may publish on are its own), the junk request from the operator's.
+    client = BusConfig(mode="client", connect=(info["hub"],))
+    with open_bus(client, security=identity(run_dir, "agent-2")) as s:
         time.sleep(0.5)
         for _ in range(20):
             s.put(keys.state(2), b"\x00garbage")
-            s.put(keys.state(3), b"SW\x01\x01" + b"\x00" * 10)  # ours, truncated
-            s.put(keys.mode, b"not a mode")
+            s.put(keys.state(2), b"SW\x01\x01" + b"\x00" * 10)  # ours, truncated
+            s.put(keys.mode, b"not a mode")  # not its key: dropped by the router
             time.sleep(0.02)
+    with open_bus(client, security=identity(run_dir, "operator")) as s:
         out["junk_request_replied"] = bool(s.query(keys.gcs_request, b"junk", timeout=3.0))
     return out
+
+
+def identity(run_dir: Path, name: str):
+    """A session security holding `name`'s credential of the run, with a Zenoh id of its own
+    (the run's id of an identity belongs to its process)."""
+    import dataclasses
+
+    from swarmctl.bus.security import SessionSecurity
+
+    sec = SessionSecurity.load(name, run_dir / "security" / "zenoh" / f"{name}.json")
+    return dataclasses.replace(sec, credentials=dataclasses.replace(sec.credentials, zid=None))
 
 
 @contextlib.contextmanager

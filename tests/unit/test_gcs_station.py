@@ -123,6 +123,16 @@ def test_mismatched_state_key_is_dropped(gcs):
     assert gcs.agents[2].state is None and gcs.drops.total == 2
 
 
+def test_mismatched_status_key_is_dropped(gcs):
+    """Agent 3's identity may publish on agent/3/status only: a status for agent 5 there is
+    dropped and counted, agent 5's view unchanged."""
+    gcs.on_status(gcs.keys.status(3), encode(_status(5, Phase.LANDED)))
+    assert gcs.agents[5].status is None and gcs.agents[3].status is None
+    assert gcs.drops.total == 1
+    gcs.on_status(gcs.keys.status(5), encode(_status(5)))
+    assert gcs.agents[5].status is not None and gcs.drops.total == 1
+
+
 def test_no_mode_or_hold_once_landing(gcs):
     ask(gcs, RequestKind.LAND)
     for kind in (RequestKind.MODE, RequestKind.HOLD):

@@ -1,0 +1,183 @@
+"""The launcher's security (docs/security.md): a run's secrets written before anything starts,
+each process given its own identity, the vehicle links locked to their vehicles, the opt-out
+recorded loudly, and buses the launcher cannot secure refused."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import stat
+
+import pytest
+
+import swarmctl.launch as launch
+from swarmctl.agent.settings import load_settings
+from swarmctl.bus.credentials import load_credentials
+from swarmctl.bus.security import SessionSecurity
+from swarmctl.gcs_client import GcsClient
+from swarmctl.launch import Launch, LaunchError, prepare
+from swarmctl.link.signing import load_key
+from tests.unit.formation.gen import octagon8
+from tests.unit.test_launch_prepare import GOOD, _config
+
+
+def _mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+@pytest.fixture
+def plan(tmp_path):
+    return prepare(_config(tmp_path, GOOD), design=octagon8(), run_dir=tmp_path / "run")
+
+
+def test_a_run_is_secured_by_default_with_private_files_for_every_identity(plan):
+    sec = plan.run_dir / "security"
+    assert _mode(sec) == 0o700 and _mode(sec / "zenoh") == 0o700
+    names = {"router", "gcs", "operator", *(f"agent-{i}" for i in range(1, 9))}
+    for ident in names:
+        creds = load_credentials(plan.credential(ident), ident)  # checks 0600 and the format
+        assert _mode(creds.path) == 0o600
+    for f in sec.rglob("*"):
+        assert _mode(f) == (0o700 if f.is_dir() else 0o600), f
+    for i in range(1, 9):
+        assert len(load_key(plan.vehicle_key(i), i)) == 32
+    run = json.loads(plan.layout.run_json.read_text())["security"]
+    assert run["enabled"] is True and run["operator"] == str(plan.credential("operator"))
+    assert run["gcs"] == str(plan.credential("gcs")) and run["vehicle_signing"] is False
+
+
+def test_each_process_gets_its_own_identity(plan):
+    lau = Launch(plan, quiet=True)
+    r = lau.router_args()
+    assert r[r.index("--credentials") + 1] == str(plan.credential("router"))
+    g = lau.gcs_args()
+    assert g[g.index("--credentials") + 1] == str(plan.credential("gcs"))
+    for i in range(1, 9):
+        s = load_settings(plan.layout.agent_settings(i))
+        assert s.credentials == str(plan.credential(f"agent-{i}"))
+        SessionSecurity.load(f"agent-{i}", s.credentials)  # the file is that agent's
+
+
+def test_the_router_checks_everyone_and_each_agent_its_links(plan):
+    router = load_credentials(plan.credential("router"))
+    users = router.dictionary_file.read_text().split()
+    assert sorted(u.split(":")[0] for u in users) == sorted(
+        ["gcs", "operator", *(f"agent-{i}" for i in range(1, 9))])
+    assert {s["id"] for s in router.acl["subjects"]} == {"gcs", "operator",
+                                                        *(f"agent-{i}" for i in range(1, 9))}
+    assert load_credentials(plan.credential("gcs")).acl is None  # a client of the router
+    zid_router = router.zid
+    for row in plan.design.agents:
+        acl = load_credentials(plan.credential(f"agent-{row.id}")).acl
+        subj = {s["id"]: s for s in acl["subjects"]}
+        higher = {f"agent-{j}" for j in row.neighbours if j > row.id}
+        lower = {f"agent-{j}" for j in row.neighbours if j < row.id}
+        assert set(subj) == higher | lower | {"router"}
+        assert subj["router"] == {"id": "router", "zids": [zid_router]}
+        for h in higher:
+            assert subj[h] == {"id": h, "usernames": [h]}
+
+
+def test_vehicle_links_are_locked_to_the_vehicles_own_ports(plan):
+    sim = json.loads(plan.layout.sim_config.read_text())
+    local = [v["ports"]["local"] for v in sim["vehicles"]]
+    client = [v["ports"]["client"] for v in sim["vehicles"]]
+    assert len(set(local + client)) == 16
+    for i in range(1, 9):
+        s = load_settings(plan.layout.agent_settings(i))
+        assert s.vehicle.peer == f"127.0.0.1:{local[i - 1]}"
+        assert s.vehicle.signing_key is None  # until the emulator verifies signatures
+    assert not any("signing_key" in v for v in sim["vehicles"])
+
+
+def test_the_signing_switch_hands_each_vehicle_its_key(tmp_path, monkeypatch):
+    monkeypatch.setattr(launch, "VEHICLE_SIGNING", True)
+    plan = prepare(_config(tmp_path, GOOD), design=octagon8(), run_dir=tmp_path / "run")
+    sim = json.loads(plan.layout.sim_config.read_text())
+    for i in range(1, 9):
+        s = load_settings(plan.layout.agent_settings(i))
+        assert s.vehicle.signing_key == str(plan.vehicle_key(i))
+        assert sim["vehicles"][i - 1]["signing_key"] == str(plan.vehicle_key(i))
+    assert json.loads(plan.layout.run_json.read_text())["security"]["vehicle_signing"] is True
+
+
+@pytest.mark.parametrize("how", ["flag", "config"])
+def test_the_opt_out_writes_no_secrets_and_says_so(tmp_path, how, capsys):
+    cfg = _config(tmp_path, GOOD)
+    if how == "config":
+        with open(cfg, "a") as f:
+            f.write("security: {enabled: false}\n")
+    plan = prepare(cfg, design=octagon8(), run_dir=tmp_path / "run", insecure=how == "flag")
+    assert not (plan.run_dir / "security").exists()
+    assert all(load_settings(plan.layout.agent_settings(i)).credentials is None
+               for i in range(1, 9))
+    assert "--credentials" not in Launch(plan).gcs_args() + Launch(plan).router_args()
+    run = json.loads(plan.layout.run_json.read_text())["security"]
+    assert run["enabled"] is False and "NO SECURITY" in run["note"]
+    assert run["why"] == ("--insecure" if how == "flag" else f"{cfg}: security.enabled: false")
+    assert load_settings(plan.layout.agent_settings(1)).vehicle.peer  # the lock stays
+    Launch(plan, quiet=True)._say_security()
+    assert "WARNING: NO SECURITY" in capsys.readouterr().err
+
+
+def test_a_bus_the_launcher_cannot_secure_is_refused_before_anything_is_written(tmp_path):
+    cfg = _config(tmp_path, GOOD)
+    with open(cfg, "a") as f:
+        f.write("bus: {mode: client, connect: [tcp/127.0.0.1:7447]}\n")
+    with pytest.raises(LaunchError, match=r"bus.connect: .*fix: remove bus.connect.*--insecure"):
+        prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+    prepare(cfg, design=octagon8(), run_dir=tmp_path / "run", insecure=True)  # opted out: ok
+
+
+def test_a_reused_run_directory_gets_new_secrets(tmp_path):
+    cfg = _config(tmp_path, GOOD)
+    a = prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    first = load_credentials(a.credential("gcs")).password
+    b = prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    assert load_credentials(b.credential("gcs")).password != first
+
+
+def test_tools_find_the_operator_through_run_json(plan, tmp_path):
+    from swarmctl.commands._target import resolve_target
+
+    run = json.loads(plan.layout.run_json.read_text())
+    run.update(state="running", launcher_pid=os.getpid())
+    plan.layout.run_json.write_text(json.dumps(run))
+    args = argparse.Namespace(run=str(plan.run_dir), connect=None, swarm=None, credentials=None)
+    t = resolve_target(args)
+    assert t.swarm == "prep" and t.connect == (plan.hub,)
+    assert t.operator == plan.credential("operator") and t.gcs == plan.credential("gcs")
+    other = tmp_path / "mine.json"
+    args.credentials = str(other)
+    assert resolve_target(args).operator == other
+    remote = argparse.Namespace(run=None, connect="tcp/10.0.0.1:7447", swarm="prep",
+                                credentials=str(other))
+    t = resolve_target(remote)
+    assert t.operator == other and t.gcs is None and t.connect == ("tcp/10.0.0.1:7447",)
+
+
+class _Bus:
+    def __init__(self) -> None:
+        self.puts: list[str] = []
+        self.closed = False
+
+    def put(self, key: str, _payload: bytes) -> None:
+        self.puts.append(key)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_an_operator_only_client_never_commands_the_agents_itself():
+    from swarmctl.bus.codec import Command
+    from swarmctl.bus.keys import SwarmKeys
+
+    bus = _Bus()
+    secured = GcsClient(SwarmKeys("x"), bus, secured=True)
+    assert not secured.may_command and secured.broadcast(Command.LAND) is False
+    assert bus.puts == []  # the bus would drop it: nothing sent
+    open_bus = GcsClient(SwarmKeys("x"), bus, secured=False)
+    assert open_bus.may_command and open_bus.broadcast(Command.LAND, repeat=1)
+    assert bus.puts == ["swarm/x/cmd"]
