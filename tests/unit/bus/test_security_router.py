@@ -153,3 +153,26 @@ def test_no_session_without_credentials_and_no_foreign_link_to_an_agent(swarm) -
     with pytest.raises(SecurityError, match="identity 'operator'"):
         open_as("client", foreign(swarm["sec"]["operator"]), connect=[swarm["ep"][3]],
                 timeout=1.0)
+
+
+def test_the_tools_refuse_clearly_without_the_operators_file(swarm) -> None:
+    """`swarmctl status/mode/land --connect EP --swarm NAME` on a secured swarm: without
+    --credentials the refusal says which file to pass; with it the client opens."""
+    import argparse
+
+    from swarmctl.commands._target import open_client
+
+    args = argparse.Namespace(run=None, connect=swarm["hub"], swarm=NAME, credentials=None,
+                              timeout=1.0)
+    with pytest.raises(SecurityError, match=r"no credentials.*--credentials FILE"):
+        open_client(args)
+    args.credentials = str(swarm["files"]["operator"])
+    client = open_client(args)
+    try:
+        assert client.secured and not client.may_command
+        assert client.broadcast_land() is False  # the operator never commands the agents
+    finally:
+        client.close()
+    args.credentials = str(swarm["files"]["agent-3"])
+    with pytest.raises(SecurityError, match="not 'operator'"):
+        open_client(args)
