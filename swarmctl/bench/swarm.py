@@ -1,4 +1,5 @@
-"""`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15]`: whole-swarm benchmark.
+"""`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15] [--security on|off|both]`:
+whole-swarm benchmark.
 
 Per size N: a real run (emulator + GCS + N agent processes on this host, Zenoh on loopback,
 MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, then lands. Printed:
@@ -10,10 +11,13 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
   old%          ticks that decided with some neighbour's state from an earlier tick
   jitter        tick start - tick time (agent CSV `lateness`), p50 / p99, ms; achieved rate
   cpu / rss     per agent process (mean over agents, sampled during the hold), % of one core, MB
-  sim, gcs      CPU of the emulator and of the ground station, %
+  sim, gcs, rtr CPU of the emulator, the ground station and the swarm's router, %
   bus msgs/s    states published (N x achieved rate) and delivered to subscribers (sum of
                 neighbour counts x rate; the GCS listens to the low-rate poses only)
   shape error   truth at the end of the hold (distance to S, relative)
+  sec           the bus's security (`--security`): on = `swarmctl run`'s default (per-run
+                credentials, access policy at the router and the agents), off = an open bus;
+                `both` flies every size twice, on then off, to state what security costs
 
 Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/swarm_n<N>.yaml
 (sparse: Delaunay edges, ~5.5 neighbours; shipped for 50 and 100), configs/bench/rand_n<N>.yaml
@@ -55,6 +59,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "router and agents as clients")
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents' real-time scheduling (as `swarmctl run --realtime`)")
+    parser.add_argument("--security", choices=("on", "off", "both"), default="on",
+                        help="the bus's authentication and access control (on: the launcher's "
+                             "default; both: each size on, then off)")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -197,15 +204,16 @@ def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: fl
 
 
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
-              design: Design, bus: str = "auto", realtime: str = "auto") -> dict:
+              design: Design, bus: str = "auto", realtime: str = "auto",
+              security: bool = True) -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
     h = min(design.h, 1.5 / design.stress.lambda_max)
     cfg = _swarm_file(workdir, n, formation, rate, h, bus)
-    run_dir = workdir / f"run{n}-{rate:g}"
+    run_dir = workdir / f"run{n}-{rate:g}-{'sec' if security else 'open'}"
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
-                   realtime=realtime)
+                   realtime=realtime, insecure=not security)
     sampler = _Sampler(RunLayout(run_dir).run_json)
     sampler.start()
     t0 = time.time()
@@ -278,6 +286,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         scheduling = f"SCHED_RR {plan.realtime}" + (f" ({left} left)" if left else "")
     return {
         "n": n, "rate": rate, "h": round(h, 4), "exit": code,
+        "security": "on" if security else "off",
         "startup_alive_s": round(max(alive_t) - t0, 2) if alive_t else None,
         "startup_airborne_s": round(form[0] - t0, 2) if form else None,
         "latency_ms": (round(p50, 3), round(p99, 3)),
@@ -290,6 +299,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
         "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),
         "cpu_gcs_pct": round(mean(sampler.cpu.get("gcs", [])), 1),
+        "cpu_router_pct": round(mean(sampler.cpu.get("router", [])), 1),
         "states_per_s": round(n * achieved, 0),
         "delivered_per_s": round(degrees * achieved, 0),
         "shape_error": err, "run_dir": str(run_dir),
@@ -305,8 +315,8 @@ def run(args: argparse.Namespace) -> int:
     print("swarm benchmark (shared 2-core host: indicative numbers)", flush=True)
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'e2e p50/p99 ms':>15} "
           f"{'jit p50/p99 ms':>15} "
-          f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
-          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5}  sched",
+          f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'rtr%':>5} {'states/s':>8} "
+          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5} {'sec':>3}  sched",
           flush=True)
     from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
@@ -320,17 +330,23 @@ def run(args: argparse.Namespace) -> int:
               f"({design.stress.route} route, margin {design.stress.margin:.3g}, "
               f"lambda_max {design.stress.lambda_max:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
-        for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
-            res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime)
+        securities = {"on": [True], "off": [False], "both": [True, False]}[args.security]
+        for r, secure in ((r, sec) for r in (
+                [rate, args.rate] if n >= 100 and rate != args.rate else [rate])
+                for sec in securities):
+            res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime,
+                            secure)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
                   f"{res['e2e_latency_ms'][0]:>7.2f}/{res['e2e_latency_ms'][1]:<7.2f} "
                   f"{res['jitter_ms'][0]:>7.2f}/{res['jitter_ms'][1]:<7.2f} "
                   f"{res['cpu_agent_pct']:>10} {res['rss_agent_mb']:>8} {res['cpu_sim_pct']:>5} "
-                  f"{res['cpu_gcs_pct']:>5} {res['states_per_s']:>8} {res['delivered_per_s']:>8} "
+                  f"{res['cpu_gcs_pct']:>5} {res['cpu_router_pct']:>5} {res['states_per_s']:>8} "
+                  f"{res['delivered_per_s']:>8} "
                   f"{res['startup_alive_s']!s:>6} {res['startup_airborne_s']!s:>6} "
-                  f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5}  "
+                  f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5} "
+                  f"{res['security']:>3}  "
                   f"{res['scheduling']}  exit {res['exit']}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
