@@ -98,8 +98,9 @@ GRANTS: dict[str, dict[Action, tuple[str, ...]]] = {
     },
     ROUTER: {action: ("{root}/**",) for action in Action},
 }
-# Only with Policy(operator_may_land=True): the operator's fallback LAND on swarm/<name>/cmd when
-# the GCS does not answer (GcsClient.broadcast_land). Off by default: only the GCS commands.
+# Only with Policy(operator_may_land=True): the operator may put on swarm/<name>/cmd. Off by
+# default and in `swarmctl run`: `cmd` also carries FLY and EXIT, which an ACL cannot tell from
+# LAND, so only the GCS commands (docs/security.md, "Landing without a ground station").
 OPERATOR_EMERGENCY = {Action.PUBLISH: ("{root}/cmd",)}
 
 
