@@ -50,6 +50,9 @@ PY = sys.executable
 VEHICLE_SIGNING = False
 
 
+AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
+
+
 class LaunchError(SwarmctlError):
     """The swarm could not be prepared or started (names the file, process or agent)."""
 
@@ -137,12 +140,23 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+MAX_AGENTS = 255  # MAVLink system ids of the vehicles are 1..255 (agent i flies sysid i)
+
+
 def compute_design(formation_path: Path) -> Design:
-    """The design document of a formation file (docs/design-json.md), computed once per run."""
+    """The design document of a formation file (docs/design-json.md), computed once per run;
+    the formation's size is checked first (a design takes long for a big swarm)."""
     from swarmctl.config.formation import load_formation
     from swarmctl.formation.design import design_formation
 
-    return design_formation(load_formation(formation_path)).document
+    formation = load_formation(formation_path)
+    n = len(formation.reference)
+    if n > MAX_AGENTS:
+        raise LaunchError(
+            f"{formation_path}: reference: {n} agents, but vehicle i flies MAVLink system id i "
+            f"(1..{MAX_AGENTS}): at most {MAX_AGENTS} agents per swarm; split the formation "
+            "into several swarms (each its own name and bus)")
+    return design_formation(formation).document
 
 
 def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
@@ -248,13 +262,15 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     if not why_insecure:
         check_secure_bus(config)
     mpath = Path(mission_path) if mission_path else config.mission
+    # every file is checked before the design (which takes long for a big swarm) and before
+    # anything is written
+    mission = load_mission(mpath) if mode is None and mpath is not None else None
     if design is None:
         design = compute_design(config.formation)
-    if mode is not None or mpath is None:
+    if mission is None:
         mission = default_mission(mode, duration, takeoff_timeout=60.0 + 1.0 * design.n)
         msource = f"--mode {mode}" if mode else "the default mission"
     else:
-        mission = load_mission(mpath)
         msource = str(mpath)
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
     check_mission(mission, book, msource)
@@ -483,6 +499,7 @@ class Launch:
     crashes: list[str] = field(default_factory=list)
     stop_reason: str = ""
     scheduling: dict[str, str] = field(default_factory=lambda: {"all": "ordinary (nice levels)"})
+    restarts: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.sup = Supervisor(self.plan.layout.logs)
@@ -737,9 +754,11 @@ class Launch:
                 if e.name == "sim":
                     self.stop_reason = f"emulator crashed ({e.describe()})"
                     return "sim-crash"
-                if e.name.startswith("agent-") and e.code != 0 and not held:
-                    held = True
-                    self._hold_after_crash(client, e)
+                if e.name.startswith("agent-") and e.code != 0:
+                    if not held:
+                        held = True
+                        self._hold_after_crash(client, e)
+                    self._restart_agent(e)
             if time.monotonic() - last_print > (0.5 if not ready else 2.0):
                 last_print = time.monotonic()
                 s = client.ping()
@@ -762,6 +781,7 @@ class Launch:
         (it does not resume the mission) until the launcher's LAND."""
         self.plan.layout.gcs_ready.unlink(missing_ok=True)
         self.sup.restart("gcs")
+        write_run_json(self.plan, {"pids": self.sup.pids()})
         try:
             self._wait_file(self.plan.layout.gcs_ready, "the restarted ground station", 30.0)
         except LaunchError as exc:
@@ -797,6 +817,19 @@ class Launch:
             return "aborted"
         self.stop_reason = "mission complete"
         return "completed"
+
+    def _restart_agent(self, e: Exit) -> None:
+        """A crashed agent leaves its vehicle hovering with nobody to fly it: start it again
+        (it takes over the flying vehicle, holds with the swarm, and lands with it), at most
+        AGENT_RESTARTS times (an agent that keeps crashing has a reason to)."""
+        count = self.restarts.get(e.name, 0)
+        if count >= AGENT_RESTARTS:
+            self.say(f"launcher: {e.name} crashed again; not restarting it ({count} restarts)")
+            return
+        self.restarts[e.name] = count + 1
+        self.sup.restart(e.name)
+        write_run_json(self.plan, {"pids": self.sup.pids(), "restarts": self.restarts})
+        self.say(f"launcher: restarted {e.name} to take over its vehicle")
 
     def _hold_after_crash(self, client, e: Exit) -> None:
         """Safe hold after an agent crash, unless the GCS already acted on the loss itself
