@@ -53,14 +53,31 @@ def _control(run_dir: Path, line: str) -> None:
         s.recv(4096)
 
 
-def _bus_put(run_dir: Path, key_of: Callable, payloads: list[bytes]) -> None:
+def _as(info: dict, identity: str):
+    """On a secured run (docs/security.md), a session holding ``identity``'s credential with a
+    Zenoh id of its own: a buggy process of the swarm (an outsider's session is refused at open
+    and its garbage never sent); None on an open bus."""
+    import dataclasses
+
+    from swarmctl.bus.security import SessionSecurity
+
+    sec = info.get("security") or {}
+    if not sec.get("enabled"):
+        return None
+    own = SessionSecurity.load(identity, Path(sec["dir"]) / "zenoh" / f"{identity}.json")
+    return dataclasses.replace(own, credentials=dataclasses.replace(own.credentials, zid=None))
+
+
+def _bus_put(run_dir: Path, key_of: Callable, payloads: list[bytes], identity: str) -> None:
+    """Put ``payloads`` on ``key_of(keys)`` as ``identity`` (one that may publish there)."""
     from swarmctl.bus.config import BusConfig
     from swarmctl.bus.keys import SwarmKeys
     from swarmctl.bus.session import open_bus
 
     info = json.loads(RunLayout(run_dir).run_json.read_text())
     keys = SwarmKeys(info["swarm"])
-    with open_bus(BusConfig(mode="client", connect=(info["hub"],)), what="the soak") as bus:
+    with open_bus(BusConfig(mode="client", connect=(info["hub"],)), what="the soak",
+                  security=_as(info, identity)) as bus:
         for p in payloads:
             bus.put(key_of(keys), p)
             time.sleep(0.001)
@@ -95,13 +112,15 @@ def launcher_kill(run_dir: Path, rng: random.Random) -> None:
 
 def garbage(run_dir: Path, rng: random.Random) -> None:
     junk = [rng.randbytes(rng.randint(1, 80)) for _ in range(2000)]
-    _bus_put(run_dir, lambda k: k.state(rng.randint(1, 8)), junk)
-    _bus_put(run_dir, lambda k: k.mode, junk[:500])
+    n = min(8, json.loads(RunLayout(run_dir).run_json.read_text())["n"])
+    for i in range(1, n + 1):  # agent state keys, each as its agent
+        _bus_put(run_dir, lambda k, i=i: k.state(i), junk[i - 1::n], f"agent-{i}")
+    _bus_put(run_dir, lambda k: k.mode, junk[:500], "gcs")
 
 
 def future_state(run_dir: Path, rng: random.Random) -> None:
     st = AgentState(2, 2**32 - 1, time.time() + 1e6, (50.0, 50.0, 5.0), (0.0, 0.0, 0.0), 1)
-    _bus_put(run_dir, lambda k: k.state(2), [encode(st)] * 20)
+    _bus_put(run_dir, lambda k: k.state(2), [encode(st)] * 20, "agent-2")
 
 
 FAULTS: dict[str, Callable[[Path, random.Random], None]] = {
