@@ -30,6 +30,7 @@ from swarmctl.bus.codec import (
     encode,
 )
 from swarmctl.bus.config import BusConfig
+from swarmctl.bus.errors import BusError
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.security import SessionSecurity
 from swarmctl.bus.session import Bus, connect
@@ -51,6 +52,7 @@ class GcsClient:
     secured: bool = False  # the bus enforces the access policy: only the GCS may command
     commander: SessionSecurity | None = None  # the GCS's credential, for direct commands
     _command_bus: Bus | None = None
+    command_error: str = ""  # why the direct command session could not open
 
     @classmethod
     def open(cls, swarm: str, endpoints: tuple[str, ...], timeout: float = 3.0,
@@ -97,7 +99,11 @@ class GcsClient:
         """``command`` to every agent directly on `swarm/<name>/cmd`, a few times (LAND and HOLD
         are idempotent; a session just opened may lose its first message while its routes
         settle); False if this client may not command (the bus would drop it)."""
-        bus = self._commanding_bus()
+        try:
+            bus = self._commanding_bus()
+        except BusError as exc:  # never raise from an emergency path: say why it could not
+            self.command_error = str(exc)
+            return False
         if bus is None:
             return False
         for k in range(repeat):

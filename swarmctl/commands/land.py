@@ -33,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     if direct:
         print("the ground station did not answer: sent LAND to every agent directly")
         return 0
+    if client.command_error:
+        print(f"NOT LANDED: the ground station did not answer within {args.timeout:g} s, and the "
+              f"direct LAND could not go out: {client.command_error}")
+        return 1
     print(f"NOT LANDED: the ground station did not answer within {args.timeout:g} s, and this "
           "identity may not command the agents directly (only the ground station may). The "
           "launcher restarts a crashed ground station: retry, e.g. with --timeout 30; without "

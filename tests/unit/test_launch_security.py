@@ -181,3 +181,24 @@ def test_an_operator_only_client_never_commands_the_agents_itself():
     open_bus = GcsClient(SwarmKeys("x"), bus, secured=False)
     assert open_bus.may_command and open_bus.broadcast(Command.LAND, repeat=1)
     assert bus.puts == ["swarm/x/cmd"]
+
+
+def test_a_direct_command_that_cannot_go_out_never_raises(tmp_path):
+    """The emergency path (the launcher landing the swarm while stopping) must not raise: a
+    command session that cannot open is reported, and False returned."""
+    from swarmctl.bus.codec import Command
+    from swarmctl.bus.config import BusConfig
+    from swarmctl.bus.credentials import create_run_credentials
+    from swarmctl.bus.keys import SwarmKeys
+    from swarmctl.bus.policy import Policy, Topology
+    from tests.helpers import free_tcp_port
+
+    policy = Policy.for_swarm("x", [1])
+    files = create_run_credentials(tmp_path / "z", policy, Topology.external_router(policy))
+    bus = _Bus()
+    bus.config = BusConfig(mode="client", connect=(f"tcp/127.0.0.1:{free_tcp_port()}",),
+                           connect_timeout=0.5)
+    client = GcsClient(SwarmKeys("x"), bus, secured=True,
+                       commander=SessionSecurity.load("gcs", files["gcs"]))
+    assert client.may_command and client.broadcast(Command.LAND) is False
+    assert "nothing accepts connections" in client.command_error and bus.puts == []
