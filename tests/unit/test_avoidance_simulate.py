@@ -56,7 +56,7 @@ def test_filtered_loop_keeps_the_separation(seed, n, m, mode, spacing) -> None:
     barrier = Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=2.0)
     period = 0.05
     barrier.check_period(period)
-    field = d.mode_field(mode).scaled(2.0)
+    field = d.document.mode_field(mode).scaled(2.0)
     A = d.closed_loop(field)
     P0 = scattered(seed, n, m, side=2.5 * n ** (1 / m), gap=D_SAFE * 1.02)
     hook = SwarmFilter(barrier)
@@ -86,7 +86,7 @@ def test_far_apart_the_filter_changes_nothing_and_the_loop_converges(seed, n, m,
     A0 = R @ np.diag(rng.uniform(1.0, 1.5, m))
     ref = np.asarray(d.reference)  # centred
     P0 = ref @ A0.T + rng.standard_normal(m) * 5 + rng.standard_normal((n, m)) * 0.2 * far
-    A = d.closed_loop(d.mode_field(mode).scaled(0.2))
+    A = d.closed_loop(d.document.mode_field(mode).scaled(0.2))
     times = sample_times(20.0, dt=0.1)
     hook = SwarmFilter(barrier)
     # the same integrator (RK4) with an identity filter, so the comparison can be exact
