@@ -59,12 +59,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from operator import mul
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
-
-from sim.separation import pairs_within
 from swarmctl.errors import SwarmctlError
+
+if TYPE_CHECKING:  # numpy only for the whole-swarm filter: an agent process imports no numpy
+    import numpy as np
 
 _TOL = 1e-10  # feasibility / multiplier tolerance (relative to max(1, v_max))
 STALL_FRACTION = 0.2  # an intervention leaving at most this fraction of the wanted speed stalls
@@ -553,6 +553,10 @@ class SwarmFilter:
         self.stalled: np.ndarray | None = None
 
     def __call__(self, t: float, P: np.ndarray, U: np.ndarray) -> np.ndarray:
+        import numpy as np
+
+        from sim.separation import pairs_within
+
         n, m = U.shape
         if self.interventions is None:
             self.interventions = np.zeros(n, int)

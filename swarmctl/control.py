@@ -99,10 +99,17 @@ def command(
     limits: Limits,
     dt: float,
     hold: bool = False,
+    u: Sequence[float] | None = None,
 ) -> Output:
     """The velocity setpoint of one tick: formation law (or zero in hold), altitude loop in 2D,
-    then the geofence (never cross a face within the next period dt), then the speed limit."""
-    if hold:
+    then the geofence (never cross a face within the next period dt), then the speed limit.
+
+    ``u`` (length m), when given, is the formation velocity to fly instead of the law's (or
+    the hold's zero): the collision-avoidance filter's output (swarmctl/avoidance.py), which
+    already respects the fence and the speed limit, so they find nothing to clip."""
+    if u is not None:
+        u = list(u)
+    elif hold:
         u = [0.0] * m
     else:
         u = formation_velocity(own, others, coeffs, m)

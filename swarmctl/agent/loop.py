@@ -42,6 +42,7 @@ class VehiclePort(Protocol):
 
     position: tuple[float, float, float] | None
     position_time: float
+    velocity: tuple[float, float, float]
 
     def poll(self) -> int: ...
     def send_velocity(self, vx: float, vy: float, vz: float) -> bool: ...
@@ -54,6 +55,12 @@ class NeighbourPort(Protocol):
 
     def wait_fresh(self, t_min: float, timeout: float,
                    give_up_before: float = float("-inf")) -> bool: ...
+
+
+class ProximityPort(Protocol):
+    """What the loop needs of swarmctl.bus.proximity.ProximityStore."""
+
+    def sense(self, position: tuple[float, float, float] | None, now: float) -> list: ...
 
 
 @dataclass
@@ -74,7 +81,8 @@ class ControlLoop:
 
     ``drain()`` hands the GCS's waiting messages to the controller; ``publish(t, pose)`` sends
     the own state stamped t (also on the pose key when ``pose``); ``status()`` is called every
-    tick and decides itself whether a status is due (True: one went out, rows are flushed)."""
+    tick and decides itself whether a status is due (True: one went out, rows are flushed).
+    ``proximity`` (collision avoidance): the other vehicles sensed near, for the step."""
 
     controller: Controller
     clock: Clock
@@ -88,6 +96,7 @@ class ControlLoop:
     records: TickLog
     realtime: RealtimeLevels
     pose_every: int = 1
+    proximity: ProximityPort | None = None
     stats: LoopStats = field(default_factory=LoopStats)
 
     def run(self) -> str:
@@ -130,7 +139,10 @@ class ControlLoop:
         self.neighbours.wait_fresh(t_k - half, t_k + half - clock.time(),
                                    give_up_before=t_k - ctl.stale_after)
         snapshot = list(self.neighbours.slots)
-        d = ctl.step(TickInput(t_k, k, clock.time(), own, v.position_time, snapshot))
+        now = clock.time()
+        nearby = self.proximity.sense(own, now) if self.proximity is not None else ()
+        d = ctl.step(TickInput(t_k, k, now, own, v.position_time, snapshot, v.velocity,
+                               nearby))
         for event in d.events:
             self.log(event)
         if d.land:
@@ -142,7 +154,7 @@ class ControlLoop:
         self.stats.lateness.append(late)
         self.records.add((t_k, k, own or (0.0, 0.0, 0.0), d.v, d.mode_seq, d.hold,
                           d.speed_clipped, d.fence_clipped, latency, late, published, sent_wall,
-                          d.ages))
+                          d.ages, d.avoided, d.avoid_infeasible, d.nearest))
         if self.status():
             self.records.flush()  # readers (GCS, tests) see rows within one status period
         self.realtime.publishing()  # the next tick starts at the higher level

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from pathlib import Path
 
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
-             "speed_clip", "fence_clip", "latency", "lateness", "published", "sent")
+             "speed_clip", "fence_clip", "latency", "lateness", "published", "sent",
+             "avoid", "avoid_infeasible", "nearest")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
+AVOID_NOTE = "collision avoidance changed the command (it distorts the shape)"
 
 
 class EventLog:
@@ -46,7 +49,7 @@ class TickLog:
                              + "\n")
         self._rows: list[tuple] = []
         # one tuple a tick: (t, k, own, v_cmd, mode seq, hold, speed clip, fence clip,
-        # latency, lateness, published, sent, ages)
+        # latency, lateness, published, sent, ages, avoid, avoid infeasible, nearest)
         self.add = self._rows.append
 
     def flush(self) -> None:
@@ -55,8 +58,10 @@ class TickLog:
         self._file.write("".join(
             f"{t:.3f},{k},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
             f"{seq},{hold:d},{sc:d},{fc:d},{lat:.6f},{late:.6f},{pub:.6f},{sent:.6f},"
+            f"{av:d},{inf:d},{'' if near == math.inf else f'{near:.4f}'},"
             + ",".join("" if a is None else f"{a:.4f}" for a in ages) + "\n"
-            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages in rows))
+            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages, av, inf, near
+            in rows))
         self._file.flush()
 
     def close(self) -> None:
@@ -122,6 +127,12 @@ def status_notes(ctl, phase, vehicle, stale_after: float) -> list[str]:
     if ctl.speed_clips or ctl.fence_clips:
         notes.append(f"{CLIPPING_NOTE} (speed {ctl.speed_clips}, fence {ctl.fence_clips} "
                      "clipped ticks)")
+    if ctl.avoid_ticks:
+        notes.append(f"{AVOID_NOTE} ({ctl.avoid_ticks} ticks, {ctl.avoid_infeasible} boxed in)")
+    if ctl.avoid is not None and ctl.avoid_stopped_for > ctl.avoid.report_after:
+        notes.append(f"collision avoidance has held this agent still for "
+                     f"{ctl.avoid_stopped_for:.0f} s (the formation wants it closer than "
+                     "d_safe)")
     if phase.name in ("FLYING", "HOLD") and vehicle is not None and vehicle.heartbeat_age() > 3.0:
         notes.append(f"vehicle link lost ({vehicle.heartbeat_age():.0f} s without heartbeat)")
     if ctl.stale_now:

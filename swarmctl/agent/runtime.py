@@ -37,7 +37,7 @@ from swarmctl.agent.records import (
 )
 from swarmctl.agent.scheduling import RealtimeLevels, lower_priority
 from swarmctl.agent.settings import AgentError, AgentSettings
-from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Controller
+from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Avoid, Controller
 from swarmctl.bus.codec import (
     AgentState,
     AgentStatus,
@@ -52,6 +52,7 @@ from swarmctl.bus.codec import (
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.neighbours import NeighbourStates
 from swarmctl.bus.presence import AgentPresence
+from swarmctl.bus.proximity import ProximityStore
 from swarmctl.bus.session import Bus, connect
 from swarmctl.errors import SwarmctlError
 from swarmctl.link.vehicle import Vehicle
@@ -90,11 +91,18 @@ class AgentRuntime:
         self.mode_inbox: deque = deque()
         self.cmd_inbox: deque = deque()
         self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
+        av = s.avoidance
+        avoid = Avoid(av.barrier(s.max_speed), av.lead, av.report_after,
+                      av.fast_within(s.max_speed)) if av.on else None
         self.ctl = Controller(s.row, s.h, s.dimension, s.control_period, s.stale_after,
                               s.limits(), Command.FLY if s.initial_command == "fly"
                               else Command.HOLD, gcs_lost_after=s.gcs_lost_after,
                               gcs_land_after=s.gcs_land_after,
-                              reacquire_speed=s.reacquire_speed)
+                              reacquire_speed=s.reacquire_speed, avoid=avoid)
+        # the vehicles around this one (collision avoidance), by spatial cell
+        self.proximity = ProximityStore(self.keys, s.id, av.radius(s.max_speed),
+                                        max_ahead=1.0) if av.on else None
+        self._last_near = float("-inf")
         self.realtime = RealtimeLevels(round(1.0 / s.control_period), self.log, s.nice)
         self.loop: ControlLoop | None = None
         self.seq = self.status_seq = 0
@@ -135,6 +143,7 @@ class AgentRuntime:
     def _fly_mission(self, closing: contextlib.ExitStack) -> None:
         t0 = time.perf_counter()
         self._open_bus(closing)
+        self._open_proximity(closing)
         self._status()
         self._connect_vehicle(closing)
         self._query_current_mode()
@@ -210,6 +219,24 @@ class AgentRuntime:
         bus.token(keys.alive_agent(i))
         self.log(f"bus {self.s.bus.mode} open in {self.startup['session_open'] * 1e3:.1f} ms, "
                  f"neighbours {list(self.s.row.neighbours)}")
+
+    def _open_proximity(self, closing: contextlib.ExitStack) -> None:
+        """The proximity keys' session: the agent's own, or (peer mesh) a client of the
+        router: in the mesh an agent links only to its graph neighbours and the router does
+        not forward between peers, so states of other nearby vehicles come through a client
+        session (docs/flight-safety.md)."""
+        if self.proximity is None:
+            return
+        cfg = self.s.avoidance.bus
+        bus = self.bus
+        if cfg is not None:
+            bus = connect(cfg, what=f"agent {self.s.id} (proximity keys)")
+            closing.callback(bus.close)
+        self.proximity.attach(bus)
+        self.log(f"collision avoidance on: d_safe {self.s.avoidance.d_safe:g} m, sensing "
+                 f"radius {self.proximity.radius:.1f} m (cells of "
+                 f"{self.proximity.cell_size:.1f} m), "
+                 f"{'own session' if cfg is None else 'client session ' + str(list(cfg.connect))}")
 
     def _on_mode(self, _key: str, payload: bytes) -> None:
         try:
@@ -301,6 +328,11 @@ class AgentRuntime:
         if pose:
             self._last_pose = t
             self.pose_pub.put(payload)
+        near = self.proximity
+        if near is not None and self.ctl.flags & AIRBORNE and (
+                self.ctl.near_urgent or t - self._last_near >= self.s.avoidance.near_period):
+            self._last_near = t
+            near.publish(payload, p)
 
     # ---------------------------------------------------------------- status
     def _maybe_status(self) -> bool:
@@ -323,7 +355,8 @@ class AgentRuntime:
             self.s.id, self.status_seq, time.time(), phase, ctl.schedule.active.seq,
             ctl.ticks, ctl.speed_clips, ctl.fence_clips, ctl.stale_ticks, self.dropped(),
             stats.overruns, stats.latency_last, stats.latency_window, ctl.stale_now,
-            "; ".join(status_notes(ctl, self.phase, self.vehicle, self.s.stale_after)))
+            "; ".join(status_notes(ctl, self.phase, self.vehicle, self.s.stale_after)),
+            ctl.avoid_ticks, ctl.nearest)
         stats.latency_window = 0.0
         self.status_pub.put(encode_status(status))
 
@@ -338,6 +371,7 @@ class AgentRuntime:
 
     def dropped(self) -> int:
         drops = self.bus_drops + self.ctl.foreign_modes + self.ctl.implausible_modes
+        drops += self.proximity.drops.total if self.proximity else 0
         return drops + (self.neighbours.drops.total if self.neighbours else 0)
 
     # ---------------------------------------------------------------- vehicle
@@ -366,7 +400,8 @@ class AgentRuntime:
             neighbours=self.neighbours, publish=self._publish_state,
             drain=self._drain_inboxes, status=self._maybe_status, stopped=self.stop.is_set,
             log=self.log, records=records, realtime=self.realtime,
-            pose_every=max(1, round(s.pose_period / s.control_period)))
+            pose_every=max(1, round(s.pose_period / s.control_period)),
+            proximity=self.proximity)
         return self.loop.run()
 
     def _land(self) -> None:
@@ -399,6 +434,11 @@ class AgentRuntime:
             "lateness_p50": percentile(late, 0.5),
             "lateness_p99": percentile(late, 0.99),
             "setpoints_sent": self.vehicle.setpoints_sent if self.vehicle else 0,
+            "avoidance": None if self.proximity is None else {
+                "ticks": ctl.avoid_ticks, "infeasible": ctl.avoid_infeasible,
+                "stalls": ctl.avoid_stalls, "near_published": self.proximity.published,
+                "near_received": self.proximity.received, "near_moves": self.proximity.moves,
+                "near_drops": dict(self.proximity.drops.reasons)},
             "vehicle": self._vehicle_state(),
             "startup": self.startup,
         }

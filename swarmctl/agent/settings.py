@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from swarmctl.avoidance import Barrier
 from swarmctl.bus.config import BusConfig
 from swarmctl.bus.errors import BusError
 from swarmctl.bus.keys import check_swarm_name
@@ -46,6 +47,54 @@ class Geofence:
                 a >= b for a, b in zip(self.min, self.max, strict=True)):
             raise invalid("", "needs both min and max with min < max on every axis",
                           "give both corners, or neither")
+
+
+@settings
+class Avoidance:
+    """Collision avoidance (docs/flight-safety.md): the safety filter on the formation command,
+    keeping every sensed vehicle at least ``d_safe`` away, and the proximity subscription that
+    senses them (swarmctl/bus/proximity.py)."""
+
+    on: bool = setting(True, doc="false: fly the formation command unfiltered (and publish "
+                                 "nothing on the proximity keys)")
+    d_safe: float = setting(1.0, gt=0, units="m",
+                            doc="centre-to-centre distance kept to every other vehicle "
+                                "(2D: horizontal)")
+    gamma: float = setting(4.0, gt=0, units="1/s",
+                           doc="barrier gain: how fast the filter lets vehicles approach "
+                               "d_safe; gamma x control_period <= 1")
+    lead: float = setting(0.3, ge=0, le=5, units="s",
+                          doc="the vehicles' velocity lag: the filter keeps their lead points "
+                              "p + lead v apart")
+    sensing_radius: float | None = setting(None, gt=0, units="m",
+                                           doc="vehicles heard on the proximity keys; null: "
+                                               "what the filter can need at max_speed")
+    near_period: float = setting(0.5, gt=0, le=5, units="s",
+                                 doc="between the own states on the proximity keys, every tick "
+                                     "while a non-neighbour may soon matter")
+    report_after: float = setting(3.0, gt=0, units="s",
+                                  doc="the filter holding the agent still this long is reported "
+                                      "(log, status)")
+    bus: BusConfig | None = setting(None, doc="session of the proximity keys (a client of the "
+                                              "router); null: the agent's own session")
+
+    def barrier(self, max_speed: float) -> Barrier:
+        return Barrier(d_safe=self.d_safe, gamma=self.gamma, max_speed=max_speed)
+
+    def radius(self, max_speed: float, latency: float = 0.1) -> float:
+        """The sensing radius: ``sensing_radius``, or what the filter can need: the barrier's
+        relevant distance between lead points, plus both lead offsets (``lead v_max`` each),
+        plus what two vehicles close between two of the own proximity states and their
+        latency (``2 v_max (near_period + latency)``)."""
+        if self.sensing_radius is not None:
+            return self.sensing_radius
+        return (self.barrier(max_speed).relevant_distance()
+                + 2.0 * max_speed * (self.lead + self.near_period + latency))
+
+    def fast_within(self, max_speed: float) -> float:
+        """A non-neighbour's lead point nearer than this [m] may matter to the filter before
+        the next ``near_period``: the own state then goes on the proximity keys every tick."""
+        return self.barrier(max_speed).relevant_distance() + 2.0 * max_speed * self.near_period
 
 
 def _swarm_name(name: str) -> None:
@@ -122,6 +171,8 @@ class AgentSettings:
     reacquire_speed: float = setting(0.0, ge=0, units="m/s",
                                      doc="speed limit right after a forced hold ends, ramping "
                                          "up to max_speed over 5 s; 0: no ramp")
+    avoidance: Avoidance = setting(factory=Avoidance, doc="collision avoidance: the safety "
+                                                          "filter and its proximity keys")
 
     def __post_init__(self) -> None:
         if self.stale_after < self.control_period:
@@ -131,6 +182,12 @@ class AgentSettings:
             raise invalid("gcs_land_after", f"{self.gcs_land_after:g} s is shorter than "
                           f"gcs_lost_after ({self.gcs_lost_after:g} s)",
                           "hold first, land later: make it longer")
+        gamma = self.avoidance.gamma
+        if self.avoidance.on and gamma * self.control_period > 1.0 + 1e-12:
+            raise invalid("avoidance.gamma", f"{gamma:g} 1/s x the control period "
+                          f"{self.control_period:g} s = {gamma * self.control_period:.3g} > 1: "
+                          "separation is not guaranteed between ticks",
+                          f"lower it to <= {1.0 / self.control_period:g} or raise the rate")
 
     @property
     def id(self) -> int:

@@ -13,14 +13,28 @@ FS_GCS_TIMEOUT / PX4's COM_DL_LOSS_T do for a vehicle). The GCS re-publishes its
 second: that is its heartbeat. When a forced hold ends, the speed limit ramps up from
 ``reacquire_speed`` over ``REACQUIRE_RAMP`` s, so a formation that resumes from a disturbed
 shape re-acquires it gently instead of at full speed.
+
+Collision avoidance (``Controller.avoid``, docs/flight-safety.md): the formation command (zero
+in hold) goes through the agent's safety filter (swarmctl/avoidance.py) before the limits, with
+every airborne vehicle the agent senses (its neighbours' states and the proximity store's:
+``TickInput.nearby``) as a pairwise constraint. The filter works on *lead points*
+``p + lead v``: for a vehicle that follows its velocity command through a first-order lag of
+time constant ``lead``, ``d/dt (p + lead v) = u`` exactly, so the barrier's single-integrator
+guarantee holds for the lead points, and the true positions (``lead |v|`` behind them, and
+slow wherever the filter brakes) keep the distance too. Other vehicles' states are extrapolated
+by their age (``p + age v``, age capped at ``stale_after``). A vehicle that says it filters
+too (``AVOID_ON``, fresh) takes half of each pair's constraint; any other takes none (it is
+treated as standing still), so this agent takes all of it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
+from swarmctl.avoidance import Barrier, SafetyFilter, fence_constraints
 from swarmctl.bus.codec import AgentCommand, Command, ModeCommand, StateFlags
 from swarmctl.control import (
     AgentRow,
@@ -28,6 +42,7 @@ from swarmctl.control import (
     ModeSchedule,
     coefficients,
     command,
+    formation_velocity,
     stale_neighbours,
 )
 
@@ -38,6 +53,7 @@ AIRBORNE, HOLD, STALE, SPEED_CLIPPED, FENCE_CLIPPED, OVERLOADED = (
 
 LANDING_FLAGS = AIRBORNE | int(StateFlags.LANDING)
 GCS_LOST = int(StateFlags.GCS_LOST)
+AVOIDING, AVOID_ON = int(StateFlags.AVOIDING), int(StateFlags.AVOID_ON)
 REACQUIRE_RAMP = 5.0  # s from reacquire_speed to the full speed limit after a forced hold
 
 Position = tuple[float, float, float]
@@ -53,6 +69,11 @@ class TickInput(NamedTuple):
     own: Position | None
     own_time: float  # shared-clock time of the own position
     neighbours: Sequence[tuple | None]
+    own_velocity: Position = (0.0, 0.0, 0.0)  # the vehicle's, from the same telemetry
+    # other vehicles sensed near (swarmctl.bus.proximity.ProximityStore.nearby): AgentStates
+    # (or anything with id, t, position, velocity, flags); graph neighbours here are ignored
+    # (their slot in `neighbours` is the fresher state)
+    nearby: Sequence = ()
 
 
 class Decision(NamedTuple):
@@ -66,6 +87,41 @@ class Decision(NamedTuple):
     land: bool  # the active mode is LAND: stop flying, land
     ages: list[float | None]  # age of each neighbour's newest state at `now`
     events: list[str]
+    avoided: bool = False  # the collision-avoidance filter changed the formation command
+    avoid_infeasible: bool = False  # ... and no command kept every pair: the least-violating
+    nearest: float = math.inf  # m, the nearest sensed vehicle (extrapolated to `now`)
+
+
+@dataclass
+class Avoid:
+    """One agent's collision avoidance: the filter and what the tick needs around it.
+
+    ``lead``: the vehicles' velocity lag [s] (filter on lead points, module docstring);
+    ``report_after``: the filter holding the agent (almost) still for longer than this [s] is
+    reported (a deadlock the formation will not resolve); ``fast_within``: a non-neighbour's
+    lead point closer than this [m] asks for the own state on the proximity keys every tick
+    (``Controller.near_urgent``) instead of every ``near_period``.
+    """
+
+    barrier: Barrier
+    lead: float = 0.0
+    report_after: float = 3.0
+    fast_within: float = math.inf
+    filter: SafetyFilter = field(init=False)
+    _barriers: dict = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.filter = SafetyFilter(self.barrier)
+
+    def at_speed(self, max_speed: float) -> None:
+        """Fly the speed ball of `max_speed` (the ramped limit after a forced hold)."""
+        b = self.filter.barrier
+        if b.max_speed != max_speed:
+            if max_speed not in self._barriers:
+                if len(self._barriers) > 64:
+                    self._barriers.clear()
+                self._barriers[max_speed] = replace(self.barrier, max_speed=max_speed)
+            self.filter.barrier = self._barriers[max_speed]
 
 
 def initial_mode(dimension: int, cmd: Command) -> ModeCommand:
@@ -91,6 +147,7 @@ class Controller:
     gcs_lost_after: float = 0.0  # s without a GCS message -> hold (0: no check)
     gcs_land_after: float = 0.0  # s without a GCS message -> land (0: no check)
     reacquire_speed: float = 0.0  # m/s right after a forced hold ends (0: no ramp)
+    avoid: Avoid | None = None  # collision avoidance (None: off)
     schedule: ModeSchedule = field(init=False)
     coeffs: tuple[float, ...] = field(init=False)
     hold_override: bool = False
@@ -112,11 +169,19 @@ class Controller:
     holding_forced: bool = False
     land_reason: str = ""
     forced_hold_ended: float = float("-inf")
+    avoid_ticks: int = 0  # ticks whose command the filter changed (they distort the shape)
+    avoid_infeasible: int = 0  # ... of which boxed in: the least-violating stop was flown
+    nearest: float = math.inf  # m, the nearest sensed vehicle on the last tick
+    near_urgent: bool = False  # a non-neighbour is near: publish on the proximity keys often
+    avoid_stopped_for: float = 0.0  # s the filter has held the agent still (0: it does not)
+    avoid_stalls: int = 0  # times that lasted over report_after (reported)
 
     def __post_init__(self) -> None:
         zero = initial_mode(self.dimension, self.initial)
         self.schedule = ModeSchedule(zero)
         self.coeffs = self._coefficients(zero)
+        self._neighbour_ids = frozenset(self.row.neighbours)
+        self._stall_reported = False
 
     def _coefficients(self, mode: ModeCommand) -> tuple[float, ...]:
         return coefficients(self.row, self.h, mode.T, mode.t)
@@ -185,13 +250,26 @@ class Controller:
         hold = forced or self.hold_override or mode.command == Command.HOLD
         own = inp.own if inp.own is not None else (0.0, 0.0, 0.0)
         others = [sl[0].position if sl is not None else own for sl in inp.neighbours]
-        out = command(own, others, self.coeffs, self.dimension, self._limits(inp.now),
-                      self.period, hold=hold)
+        limits = self._limits(inp.now)
+        avoided = infeasible = False
+        if self.avoid is not None and not own_stale:
+            m = self.dimension
+            u = [0.0] * m if hold else formation_velocity(own, others, self.coeffs, m)
+            u, avoided, infeasible = self._avoid(inp, own, u, limits, events)
+            out = command(own, others, self.coeffs, m, limits, self.period, hold=hold, u=u)
+        else:
+            self.nearest, self.near_urgent = math.inf, False
+            out = command(own, others, self.coeffs, self.dimension, limits, self.period,
+                          hold=hold)
         self.ticks += 1
         self.speed_clips += out.speed_clipped
         self.fence_clips += out.fence_clipped
         self.stale_ticks += bool(stale)
         flags = AIRBORNE | self.overload_flag
+        if self.avoid is not None:
+            flags |= AVOID_ON
+            if avoided:
+                flags |= AVOIDING
         if self.gcs_lost:
             flags |= GCS_LOST
         if hold:
@@ -204,7 +282,74 @@ class Controller:
             flags |= FENCE_CLIPPED
         self.flags, self.holding = flags, hold
         return Decision(out.v, flags, hold, stale, out.speed_clipped, out.fence_clipped,
-                        mode.seq, False, ages, events)
+                        mode.seq, False, ages, events, avoided, infeasible, self.nearest)
+
+    def _avoid(self, inp: TickInput, own: Position, u: list[float], limits: Limits,
+               events: list[str]) -> tuple[tuple[float, ...], bool, bool]:
+        """The filtered formation command (module docstring), its flags; counts, reports."""
+        av = self.avoid
+        assert av is not None
+        m, now, lead, cap = self.dimension, inp.now, av.lead, self.stale_after
+        own_age = min(cap, max(0.0, now - inp.own_time))
+        ov = inp.own_velocity
+        ox, oy, oz = (own[0] + own_age * ov[0], own[1] + own_age * ov[1],
+                      own[2] + own_age * ov[2])  # where the vehicle is now
+        me = (ox + lead * ov[0], oy + lead * ov[1], oz + lead * ov[2])
+        points: list[tuple[float, float, float]] = []
+        ids: list[int] = []
+        shares: list[float] = []
+        all_half = True
+        near2 = far2 = math.inf  # nearest vehicle; nearest non-neighbour's lead point
+        nb = self._neighbour_ids
+        sensed = [sl[0] for sl in inp.neighbours if sl is not None]
+        sensed += [st for st in inp.nearby if st.id not in nb and st.id != self.row.id]
+        for st in sensed:
+            if not st.flags & AIRBORNE:
+                continue  # on the ground (before take-off, landed): nothing to keep away from
+            age = now - st.t
+            age = cap if age > cap else 0.0 if age < 0.0 else age
+            p, v = st.position, st.velocity
+            qx, qy, qz = p[0] + age * v[0], p[1] + age * v[1], p[2] + age * v[2]
+            lx, ly, lz = qx + lead * v[0], qy + lead * v[1], qz + lead * v[2]
+            dx, dy = qx - ox, qy - oy
+            d2 = dx * dx + dy * dy + ((qz - oz) ** 2 if m == 3 else 0.0)
+            if d2 < near2:
+                near2 = d2
+            if st.id not in nb:
+                dx, dy = lx - me[0], ly - me[1]
+                l2 = dx * dx + dy * dy + ((lz - me[2]) ** 2 if m == 3 else 0.0)
+                if l2 < far2:
+                    far2 = l2
+            points.append((lx, ly, lz))
+            ids.append(st.id)
+            share = 0.5 if st.flags & AVOID_ON and now - st.t <= cap else 1.0
+            all_half = all_half and share == 0.5
+            shares.append(share)
+        self.nearest = math.sqrt(near2)
+        self.near_urgent = far2 < av.fast_within * av.fast_within
+        av.at_speed(limits.max_speed)
+        extra = fence_constraints(own, m, self.period, limits.fence_min, limits.fence_max,
+                                  limits.fence_radius) if points else ()
+        step = av.filter.step(inp.t, me, u, points, None if all_half else shares, extra)
+        res = step.out
+        avoided = res.intervened or res.infeasible
+        self.avoid_ticks += avoided
+        self.avoid_infeasible += res.infeasible
+        self.avoid_stopped_for = step.stopped_for
+        if step.stopped_for > av.report_after and not self._stall_reported:
+            self._stall_reported = True
+            self.avoid_stalls += 1
+            want = math.sqrt(sum(x * x for x in u))
+            events.append(
+                f"tick {inp.k}: collision avoidance has held this agent (almost) still for "
+                f"{step.stopped_for:.1f} s while its formation command asks {want:.2f} m/s "
+                f"(vehicle(s) {sorted(ids[j] for j in res.active)} within "
+                f"{av.barrier.d_safe:g} m reach): the formation wants its vehicles closer "
+                "than d_safe; change the mode (or scale up the formation)")
+        elif not step.stalled and self._stall_reported:
+            self._stall_reported = False
+            events.append(f"tick {inp.k}: collision avoidance no longer holds this agent")
+        return res.v, avoided, res.infeasible
 
     def _gcs_check(self, inp: TickInput, events: list[str]) -> bool:
         """GCS-loss failsafe; True when the agent must land now."""

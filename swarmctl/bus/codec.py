@@ -20,7 +20,7 @@ from typing import NamedTuple
 from swarmctl.bus.errors import DecodeError
 
 MAGIC = b"SW"
-VERSION = 2
+VERSION = 3
 _HEADER = struct.Struct("<2sBB")
 
 
@@ -66,6 +66,8 @@ class StateFlags(enum.IntFlag):
     LANDING = 32
     OVERLOADED = 64  # left real-time scheduling: the host cannot keep up (neighbours follow)
     GCS_LOST = 128  # no ground station heard for gcs_lost_after s: holding (or landing)
+    AVOIDING = 256  # this tick's command was changed by the collision-avoidance filter
+    AVOID_ON = 512  # this vehicle runs the filter: it takes half of each pair's constraint
 
 
 class RequestKind(enum.IntEnum):
@@ -130,6 +132,8 @@ class AgentStatus:
     latency_max: float  # s, max since the previous status
     stale: tuple[int, ...] = ()  # ids of neighbours currently older than stale_after
     note: str = ""
+    avoid_ticks: int = 0  # ticks whose command the collision-avoidance filter changed
+    nearest: float = math.inf  # m, the nearest vehicle the agent senses (inf: none sensed)
 
 
 @dataclass(frozen=True)
@@ -165,6 +169,7 @@ Message = AgentState | ModeCommand | AgentStatus | Request | Reply | AgentComman
 _STATE = struct.Struct("<2sBBHHId6d")
 _MODE_HEAD = struct.Struct("<IIddBB")
 _STATUS_HEAD = struct.Struct("<HIdBIIIIIIIffB")
+_STATUS_TAIL = struct.Struct("<If")
 _REQUEST_HEAD = struct.Struct("<IdBB")
 _REPLY_HEAD = struct.Struct("<IdB")
 _COMMAND = struct.Struct("<IdBH")
@@ -305,6 +310,7 @@ def encode_status(s: AgentStatus) -> bytes:
         )
         + struct.pack(f"<{len(s.stale)}H", *s.stale)
         + _str16(s.note)
+        + _STATUS_TAIL.pack(s.avoid_ticks, s.nearest)
     )
 
 
@@ -395,8 +401,12 @@ def decode_status(payload: object) -> AgentStatus:
         raise DecodeError("non-finite time in STATUS")
     stale = r.unpack(struct.Struct(f"<{n_stale}H"))
     note = r.str16()
+    avoid, nearest = r.unpack(_STATUS_TAIL)
     r.end()
-    return AgentStatus(aid, seq, t, ph, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, stale, note)
+    if math.isnan(nearest):
+        raise DecodeError("NaN nearest distance in STATUS")
+    return AgentStatus(aid, seq, t, ph, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, stale, note,
+                       avoid, nearest)
 
 
 def decode_request(payload: object) -> Request:

@@ -2,6 +2,9 @@
 
     swarm/<name>/agent/<id>/state     AgentState, published by agent <id> every control tick
     swarm/<name>/agent/<id>/status    AgentStatus, published by agent <id> at ~2 Hz
+    swarm/<name>/near/<cx>/<cy>/<id>  AgentState of agent <id> in the horizontal spatial cell
+                                      (cx, cy): the proximity subscription of collision
+                                      avoidance (swarmctl/bus/proximity.py)
     swarm/<name>/agent/<id>/cmd       AgentCommand addressed to agent <id> (land, exit)
     swarm/<name>/cmd                  AgentCommand addressed to every agent
     swarm/<name>/mode                 ModeCommand published by the GCS; also a queryable of the GCS
@@ -62,6 +65,30 @@ class SwarmKeys:
 
     def status(self, agent_id: int) -> str:
         return f"{self.root}/agent/{_check_id(agent_id)}/status"
+
+    def near(self, cell: tuple[int, int], agent_id: int) -> str:
+        """Agent <id>'s state on the proximity key of the cell it is in."""
+        return f"{self.root}/near/{int(cell[0])}/{int(cell[1])}/{_check_id(agent_id)}"
+
+    def near_cell(self, cell: tuple[int, int]) -> str:
+        """Every agent's state in one cell (what a nearby agent subscribes to)."""
+        return f"{self.root}/near/{int(cell[0])}/{int(cell[1])}/*"
+
+    @property
+    def all_near(self) -> str:
+        return f"{self.root}/near/**"
+
+    def near_of(self, key: str) -> tuple[tuple[int, int], int] | None:
+        """(cell, agent id) of a proximity key of this swarm, else None."""
+        parts = str(key).split("/")
+        if (len(parts) != 6 or parts[0] != "swarm" or parts[1] != self.name
+                or parts[2] != "near"):
+            return None
+        try:
+            cx, cy, aid = int(parts[3]), int(parts[4]), int(parts[5])
+        except ValueError:
+            return None
+        return ((cx, cy), aid) if 1 <= aid <= _MAX_ID else None
 
     def agent_cmd(self, agent_id: int) -> str:
         return f"{self.root}/agent/{_check_id(agent_id)}/cmd"

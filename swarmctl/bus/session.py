@@ -8,7 +8,8 @@ declared callback subscriber keeps the interpreter from exiting otherwise). Call
 * ``bus.publisher(key)`` -> ``.put(payload)``; ``bus.put(key, payload)`` for a one-off message;
 * ``bus.subscribe(key, on_message)``: ``on_message(key, payload)`` on a Zenoh thread;
 * ``bus.ring(key, depth)``: a latest-values buffer that Zenoh fills without waking any Python
-  thread; the owner drains it (``take``/``drain``) when it wants the data (control loops, the GCS);
+  thread; the owner drains it (``take``/``drain``) when it wants the data (control loops, the GCS)
+  and may undeclare it early (``close``: a subscription that moves);
 * ``bus.queryable(key, answer)``: ``answer(payload or None) -> bytes`` replied on ``key``;
   ``bus.query(key, payload, timeout)`` -> the replies' payloads (bounded);
 * ``bus.token(key)``, ``bus.watch_presence(key_expr, on_change)`` (liveliness with history) and
@@ -57,7 +58,15 @@ class Ring:
 
     def __init__(self, subscriber) -> None:
         self._recv = subscriber.try_recv
+        self._undeclare = subscriber.undeclare
         self.closed = False
+
+    def close(self) -> None:
+        """Undeclare the subscriber now (a moving subscription); idempotent. The session
+        closes every ring it still holds anyway."""
+        if not self.closed:
+            self.closed = True
+            _quietly(self._undeclare)
 
     def take(self) -> tuple[str, bytes] | None:
         """The oldest waiting message as (key, payload), or None when empty or closed."""
@@ -116,12 +125,7 @@ class Bus:
     def ring(self, key: str, depth: int) -> Ring:
         sub = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(depth))
         ring = Ring(sub)
-
-        def close() -> None:
-            ring.closed = True
-            sub.undeclare()
-
-        self._keep(sub, close)
+        self._keep(sub, ring.close)
         return ring
 
     def queryable(self, key: str, answer: Callable[[bytes | None], bytes | None]) -> None:

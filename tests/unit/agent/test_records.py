@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import csv
+import math
 
 from swarmctl.agent.records import CSV_FIXED, TickLog
 
 
 def _row(k: int, ages) -> tuple:
     return (k * 0.05, k, (1.0, 2.0, 3.0), (0.1, -0.2, 0.0), 4, k % 2 == 1, False, True,
-            0.0012, 0.0003, 0.0004, 0.0016, ages)
+            0.0012, 0.0003, 0.0004, 0.0016, ages, k == 2, False, 1.5 if k == 2 else math.inf)
 
 
 def _read(path):
@@ -34,3 +35,5 @@ def test_rows_reach_the_file_at_flush_and_close_with_every_column(tmp_path) -> N
     assert (rows[0]["speed_clip"], rows[0]["fence_clip"]) == ("0", "1")
     assert float(rows[1]["x"]) == 1.0 and float(rows[1]["vy_cmd"]) == -0.2
     assert float(rows[1]["sent"]) == 0.0016 and rows[1]["t"] == "0.100"
+    assert (rows[0]["avoid"], rows[1]["avoid"], rows[1]["avoid_infeasible"]) == ("0", "1", "0")
+    assert rows[0]["nearest"] == "" and float(rows[1]["nearest"]) == 1.5  # "": none sensed

@@ -48,7 +48,8 @@ def modes(draw) -> ModeCommand:
 states = st.builds(AgentState, u16, u32, finite, vec3, vec3, st.integers(0, 63))
 statuses = st.builds(
     AgentStatus, u16, u32, finite, st.sampled_from(list(Phase)), u32, u32, u32, u32, u32, u32,
-    u32, f32, f32, st.lists(u16, max_size=10).map(tuple), text)
+    u32, f32, f32, st.lists(u16, max_size=10).map(tuple), text, u32,
+    f32 | st.just(float("inf")))
 requests = st.builds(Request, u32, finite, st.sampled_from(list(RequestKind)), text,
                      st.lists(st.tuples(text, finite), max_size=5).map(tuple))
 replies = st.builds(Reply, u32, finite, st.booleans(), text, st.none() | modes())
