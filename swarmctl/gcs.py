@@ -8,8 +8,16 @@ liveliness token. Every control-relevant change gets a new `seq` and an aligned 
 (swarmctl/modes.py) so that all agents switch on the same tick.
 
 Each GCS period (10 Hz) it builds an Observation (alive, airborne, shape error of the latest
-positions, formation size, lost agents), steps the MissionRunner (swarmctl/mission.py) and acts on
-the transitions. Records go to <run_dir>/gcs/ (see swarmctl/runrecord.py).
+positions, formation size, the fitted affine image's principal scales, lost agents), steps the
+MissionRunner (swarmctl/mission.py) and acts on the transitions. Records go to <run_dir>/gcs/
+(see swarmctl/runrecord.py).
+
+Mode `pose` (docs/flight-safety.md) is a closed loop of the GCS, not a fixed field: from the
+image (A, b) fitted to the latest positions it computes, every POSE_PERIOD s, the field that
+steers the image towards the target (swarmctl/formation/pose.py) and publishes it as an
+ordinary mode change with its activation time; each field passes the mode book's stability
+check. A reflected target or a degenerate image is refused with the reason; the phase ends
+within tolerance.
 """
 
 from __future__ import annotations
@@ -48,10 +56,21 @@ from swarmctl.bus.session import open_bus
 from swarmctl.config.swarm import Mission, SwarmConfig
 from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
+from swarmctl.formation.errors import FormationError
 from swarmctl.formation.motion import AffineField
-from swarmctl.formation.shape import formation_size, shape_error
+from swarmctl.formation.pose import PoseError
+from swarmctl.formation.shape import AffineImage, affine_image, formation_size, shape_error
 from swarmctl.mission import FLY, HOLD, LAND, MissionRunner, Observation, Transition
-from swarmctl.modes import FORM, ModeBook, ModeError, activation_time, flown_h
+from swarmctl.modes import (
+    FORM,
+    POSE,
+    POSE_PERIOD,
+    ModeBook,
+    ModeError,
+    PoseRefused,
+    activation_time,
+    flown_h,
+)
 from swarmctl.runrecord import RunRecorder, update_run_json
 from swarmctl.threads import hangup_with_parent
 
@@ -145,16 +164,31 @@ class GroundStation:
         # Bus traffic the GCS saw, by message kind (states are also sampled into states.csv).
         self._rings: list = []  # (Ring, handler), drained each period
         self.traffic = {"state": 0, "status": 0, "request": 0, "mode_query": 0, "alive": 0}
+        self.image: AffineImage | None = None  # the image fitted to the latest positions
+        self.degenerate_reported = False
+        self.pose = None  # the PoseController of an active `pose` mode
+        self.pose_next = 0.0  # monotonic time of its next field
+        self.pose_done = False
+        self.pose_deviation = None
 
     # ------------------------------------------------------------------ mode changes
     def switch(self, name: str, params: dict[str, float] | None = None, command: str = FLY,
                kappa: float | None = None, reason: str = "") -> ModeCommand:
         """Resolve and publish a new mode; ModeError leaves the current mode untouched."""
         with self.lock:
-            if command == FLY:
+            if command == FLY and name == POSE:
+                f = self._start_pose(params or {})
+            elif command == FLY:
                 f = self.book.resolve(name, params, kappa)
+                self.pose = None
             else:  # hold / land keep the mode and its field for the record; agents ignore it
                 f, name = self.mode_field, self.mode.name
+            return self._send(name, f, command, params, reason)
+
+    def _send(self, name: str, f: AffineField, command: str, params: dict | None,
+              reason: str) -> ModeCommand:
+        """Publish the field `f` as mode `name` (a new seq) with an aligned activation time."""
+        with self.lock:
             now = time.time()
             at = activation_time(now, self.period, self.config.control.activation_margin)
             T, t = f.T.tolist(), f.t.tolist()
@@ -166,6 +200,53 @@ class GroundStation:
                                 params=params or {}, activate_at=at, issued=now,
                                 field_T=T, field_t=t, reason=reason)
             return self.mode
+
+    # ------------------------------------------------------------------ pose control
+    def _start_pose(self, params: dict[str, float]) -> AffineField:
+        """Start pose control towards `params` from the current image: its first field, or
+        ModeError (PoseRefused: a reflection, a degenerate image, a bad target)."""
+        P, _ = self.positions()
+        if P is None:
+            raise ModeError("mode 'pose' needs every agent's position; none yet (wait until "
+                            "the swarm has taken off)")
+        img = affine_image(self.reference, P, self.config.min_scale)
+        ctl = self.book.pose_controller(
+            params, img.A, img.b, max_speed=0.8 * self.config.vehicles.speed_limit,
+            min_scale=self.config.min_scale, period=self.period)
+        cmd = self._pose_command(ctl, img)
+        self.pose, self.pose_done, self.pose_deviation = ctl, cmd.done, cmd.deviation
+        self.pose_next = time.monotonic() + POSE_PERIOD
+        self.recorder.event("pose", target_A=ctl.target.A, target_b=ctl.target.centre,
+                            params=params, scales=img.scales, A=img.A, b=img.b)
+        return AffineField(cmd.T, cmd.t)
+
+    @staticmethod
+    def _pose_command(ctl, img: AffineImage):
+        try:
+            return ctl.step(img.A, img.b)
+        except PoseError as exc:
+            raise PoseRefused(exc.reason, f"mode 'pose' refused ({exc.reason}): {exc}"
+                              ) from None
+
+    def pose_tick(self, now: float) -> None:
+        """While mode `pose` flies: a new field from the newest image every POSE_PERIOD s.
+        The image turning degenerate (or mirrored) stops it: the swarm holds, with the reason."""
+        with self.lock:
+            if (self.pose is None or self.mode.name != POSE or self.mode.command != Command.FLY
+                    or now < self.pose_next or self.image is None):
+                return
+            self.pose_next = now + POSE_PERIOD
+            try:
+                cmd = self._pose_command(self.pose, self.image)
+            except PoseRefused as exc:
+                self.pose = None
+                self.recorder.event("refused", name=POSE, reason=str(exc), pose=exc.reason)
+                print(f"GCS: {exc}: holding", flush=True)
+                self.switch(POSE, None, HOLD, reason=str(exc))
+                return
+            self.pose_done, self.pose_deviation = cmd.done, cmd.deviation
+            self._send(POSE, AffineField(cmd.T, cmd.t), FLY, None,
+                       f"pose control (slowdown {cmd.slowdown:.2f})")
 
     def _publish_mode(self) -> None:
         if self.bus is not None:
@@ -310,9 +391,14 @@ class GroundStation:
     def observe(self, now: float) -> Observation:
         P, _ = self.positions()
         err = size = None
+        self.image = None
         if P is not None:
             err = shape_error(self.reference, P)
             size = float(formation_size(P))
+            try:
+                self.image = affine_image(self.reference, P, self.config.min_scale)
+            except FormationError:
+                self.image = None
         alive = airborne = landed = 0
         lost: list[int] = []
         for v in self.agents.values():
@@ -344,7 +430,20 @@ class GroundStation:
                     self.recorder.event("stale", agent=v.id, neighbours=list(st.stale))
                 v.stale_reported = frozenset(st.stale)
         self.landed = landed
-        return Observation(now, alive, len(self.agents), airborne, err, size, tuple(lost))
+        img = self.image
+        if img is not None and airborne == len(self.agents) and (
+                img.degenerate != self.degenerate_reported):
+            self.degenerate_reported = img.degenerate
+            self.recorder.event("degenerate" if img.degenerate else "full-dimensional",
+                                scales=img.scales, threshold=img.threshold)
+            if img.degenerate:
+                print(f"GCS: the formation's image is degenerate: smallest principal scale "
+                      f"{img.min_scale:.3g} < {img.threshold:g} (a flat image stays flat "
+                      "under every affine motion)", flush=True)
+        pose_done = self.pose_done and self.pose is not None and self.mode.name == POSE
+        return Observation(now, alive, len(self.agents), airborne, err, size, tuple(lost),
+                           tuple(float(x) for x in img.scales) if img is not None else (),
+                           pose_done)
 
     def _loss(self, v: AgentView, now: float, fresh: bool, done: bool) -> str | None:
         """Why agent `v` counts as lost now, or None. Silence counts only in flight: while
@@ -422,9 +521,23 @@ class GroundStation:
             "airborne": obs.airborne if obs else 0, "landed": self.landed,
             "shape_error": obs.shape_error if obs else None,
             "size": obs.size if obs else None,
+            "scales": list(obs.scales) if obs else [],
+            "degenerate": bool(obs.scales) and obs.scales[-1] < self.config.min_scale
+            if obs else None,
+            "pose": None if self.pose is None or self.pose_deviation is None else {
+                "centre_m": self.pose_deviation.centre,
+                "angle_deg": self.pose_deviation.angle * 180.0 / np.pi,
+                "shape": self.pose_deviation.shape, "done": self.pose_done},
+            "nearest": self._nearest(now),
             "lost": list(obs.lost) if obs else [],
             "dropped": self.drops.total, "traffic": dict(self.traffic), "t": now,
         }
+
+    def _nearest(self, now: float) -> float | None:
+        """The smallest distance any agent senses to another vehicle (fresh statuses), m."""
+        d = [v.status.nearest for v in self.agents.values() if v.status is not None
+             and now - v.status_rx < self.options.lost_after and np.isfinite(v.status.nearest)]
+        return min(d) if d else None
 
     # ------------------------------------------------------------------ mission actions
     def apply(self, tr: Transition) -> None:
@@ -474,6 +587,9 @@ class GroundStation:
             P, ids = self.positions()
             if P is not None:
                 self.recorder.states(now, [self.agents[i].state for i in ids])
+            if self.image is not None:
+                self.recorder.image(now, obs.shape_error, obs.size, self.image)
+        self.pose_tick(time.monotonic())
         if not self.runner.finished:
             for tr in self.runner.step(obs):
                 self.apply(tr)

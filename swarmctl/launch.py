@@ -19,7 +19,7 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
-from swarmctl.modes import FORM, ModeBook, ModeError, flown_h
+from swarmctl.modes import FORM, POSE, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
 from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
@@ -132,12 +132,15 @@ def compute_design(formation_path: Path) -> Design:
     return design_formation(load_formation(formation_path)).document
 
 
-def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
+def check_mission(mission: Mission, book: ModeBook, source: str, scale: float = 1.0) -> None:
     """Refuse a mission whose modes or parameters the GCS could not fly, before any take-off."""
     for i, phase in enumerate(mission.phases):
         if phase.action != "mode":
             continue
         try:
+            if phase.mode == POSE:  # a closed loop of the GCS: only its target can be checked
+                book.check_pose(phase.param_dict, scale)
+                continue
             book.resolve(phase.mode, phase.param_dict, phase.kappa)
         except ModeError as exc:
             raise LaunchError(f"{source}: phases[{i}] ({phase.name}): {exc}") from None
@@ -148,7 +151,7 @@ def check_control_period(config: SwarmConfig, mission: Mission, book: ModeBook) 
     field `form` (flown from take-off) and every mode of the mission, at the flown h."""
     fields = {FORM: book.resolve(FORM)}
     for phase in mission.phases:
-        if phase.action == "mode":
+        if phase.action == "mode" and phase.mode != POSE:  # pose checks each field it sends
             f = book.resolve(phase.mode, phase.param_dict, phase.kappa)
             label = phase.mode if fields.get(phase.mode, f) == f else \
                 f"{phase.mode} (phase {phase.name})"
@@ -189,8 +192,11 @@ class RunPlan:
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: Design | None = None,
-            runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
+            runs_base: str | Path = "runs", realtime: str = "auto",
+            avoid: bool | None = None) -> RunPlan:
     config = load_swarm(config_path)
+    if avoid is not None:  # `swarmctl run --no-avoid`: the config's safety.avoid overridden
+        config = replace(config, safety=replace(config.safety, avoid=avoid))
     mpath = Path(mission_path) if mission_path else config.mission
     if design is None:
         design = compute_design(config.formation)
@@ -201,7 +207,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
         mission = load_mission(mpath)
         msource = str(mpath)
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
-    check_mission(mission, book, msource)
+    check_mission(mission, book, msource, config.scale)
     check_control_period(config, mission, book)
     n = design.n
     sc = config.vehicles.scatter
@@ -220,7 +226,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
 
 def agent_settings(plan: RunPlan, i: int):
     """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
-    from swarmctl.agent.settings import AgentSettings, Geofence, Origin
+    from swarmctl.agent.settings import AgentSettings, Avoidance, Geofence, Origin
     from swarmctl.bus.config import BusConfig
     from swarmctl.link.config import VehicleConfig
 
@@ -232,6 +238,13 @@ def agent_settings(plan: RunPlan, i: int):
         bus = neighbour_mesh(plan, i, row.neighbours)
     else:
         bus = BusConfig(mode=cfg.bus.mode, connect=tuple(cfg.bus.connect or (plan.hub,)))
+    sf = cfg.safety
+    avoidance = Avoidance(
+        on=sf.avoid, d_safe=sf.distance, gamma=sf.gamma, lead=v.tau,
+        sensing_radius=sf.sensing_radius, near_period=sf.near_period,
+        # the mesh links only graph neighbours: other nearby vehicles' states come through a
+        # client session of the router (a client agent's own session is one already)
+        bus=BusConfig(mode="client", connect=(plan.hub,)) if cfg.bus.mode == "peer" else None)
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
@@ -240,7 +253,7 @@ def agent_settings(plan: RunPlan, i: int):
                               command_timeout=3.0 + 0.05 * plan.n),
         bus=bus,
         stale_after=c.stale_after, max_speed=v.speed_limit,
-        altitude=v.altitude + v.altitude_step * (i - 1),
+        altitude=takeoff_altitude(plan, i),
         geofence=Geofence(radius=v.geofence_radius),
         origin=Origin(v.origin.lat, v.origin.lon, v.origin.alt),
         shared_origin=v.shared_origin, run_dir=str(plan.layout.agents),
@@ -252,7 +265,20 @@ def agent_settings(plan: RunPlan, i: int):
         nice=agent_nice(plan.n), realtime=0,
         gcs_lost_after=cfg.failsafe.gcs_lost_after, gcs_land_after=cfg.failsafe.gcs_land_after,
         reacquire_speed=cfg.failsafe.reacquire_speed,
+        avoidance=avoidance,
     )
+
+
+def takeoff_altitude(plan: RunPlan, i: int) -> float:
+    """Agent i's take-off altitude (formation/takeoff.py): 2D one layer (+ altitude_step per
+    id); 3D its altitude in the image scale x p* centred at vehicles.altitude, plus a fixed
+    per-agent jitter, so the start is full-dimensional (a flat start stays flat)."""
+    from swarmctl.formation.takeoff import takeoff_altitudes
+
+    v = plan.config.vehicles
+    z = takeoff_altitudes(np.asarray(plan.design.reference, dtype=float), altitude=v.altitude,
+                          scale=plan.config.scale, step=v.altitude_step)
+    return float(z[i - 1])
 
 
 def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
@@ -357,6 +383,9 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
         "control_period": 1.0 / plan.config.control.rate_hz,
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
         "speed_limit": plan.config.vehicles.speed_limit,
+        "safety": {"avoid": plan.config.safety.avoid, "d_safe": plan.config.safety.distance,
+                   "vehicle_radius": plan.config.safety.vehicle_radius,
+                   "min_scale": plan.config.min_scale},
         **extra,
     })
     lay.run_json.write_text(json.dumps(old, indent=1) + "\n")

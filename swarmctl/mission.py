@@ -7,10 +7,13 @@ logic here, with time passed in, lets the tests step it like a clock-driven obje
 Phase end conditions (any one ends the phase; the first that holds is the reason):
   elapsed         t - t_start >= elapsed
   converged       shape error e(p) = min_{A,b} ||p - (I(x)A)p* - 1(x)b|| / size(p) <= converged
+                  (with min_scale: and the smallest principal scale of that A >= min_scale, so a
+                  flat image never counts as the shape reached)
   size_at_least   size(p) >= value   (size = RMS distance of the agents to their centroid, metres)
   size_at_most    size(p) <= value
   timeout         t - t_start >= timeout: the phase ends with reason "timeout"; the mission then
                   continues or aborts according to `on_timeout`
+A `pose` phase also ends when the GCS's pose controller is within its tolerance (`pose_done`).
 An agent lost (stale or its process gone) aborts to `on_agent_lost` (hold or land) in any phase.
 """
 
@@ -18,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from swarmctl.config.swarm import Mission, MissionPhase
+from swarmctl.config.swarm import POSE, Mission, MissionPhase
 
 # Actions a phase asks the GCS to perform (the `command` of the mode message).
 FLY, HOLD, LAND = "fly", "hold", "land"
@@ -35,6 +38,8 @@ class Observation:
     shape_error: float | None = None  # relative (see module docstring); None before enough data
     size: float | None = None  # metres
     lost: tuple[int, ...] = ()  # agent ids lost (stale or process gone)
+    scales: tuple[float, ...] = ()  # principal scales of the fitted image, decreasing
+    pose_done: bool = False  # the pose controller of this phase is within tolerance
 
 
 @dataclass(frozen=True)
@@ -55,11 +60,16 @@ def end_reason(phase: MissionPhase, started: float, obs: Observation) -> str | N
     if phase.action == "takeoff" and obs.expected and obs.airborne >= obs.expected:
         return f"all {obs.expected} agents airborne after {elapsed:.1f} s"
     if until.converged is not None and obs.shape_error is not None:
-        if obs.shape_error <= until.converged:
+        wide = until.min_scale is None or (bool(obs.scales) and obs.scales[-1] >= until.min_scale)
+        if obs.shape_error <= until.converged and wide:
+            scale = (f", smallest scale {obs.scales[-1]:.2f} >= {until.min_scale:g}"
+                     if until.min_scale is not None else "")
             return (
-                f"shape converged: error {obs.shape_error:.4f} <= {until.converged:g} "
+                f"shape converged: error {obs.shape_error:.4f} <= {until.converged:g}{scale} "
                 f"after {elapsed:.1f} s"
             )
+    if phase.mode == POSE and obs.pose_done:
+        return f"pose reached within tolerance after {elapsed:.1f} s"
     if until.size_at_least is not None and obs.size is not None:
         if obs.size >= until.size_at_least:
             return f"size {obs.size:.2f} m >= {until.size_at_least:g} m after {elapsed:.1f} s"

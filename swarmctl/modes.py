@@ -7,6 +7,11 @@ config `kappa`, optionally overridden per phase or by the `kappa` parameter): a 
 S invariant. Names are resolved by the design document (`Design.mode_field`: the zero field
 `form`, the formation file's modes, the presets, the named motions); the book adds kappa and
 refuses what the swarm could not fly at its gain h.
+
+`pose` is not a field but a closed loop (swarmctl/formation/pose.py): the GCS builds its
+controller here (`ModeBook.pose_controller`) from the measured image and sends a new field at
+least twice a second; every field it sends passes the same stability check as a named mode
+(`ModeBook.field_problem`: off-shape stable at the flown h, and at the control period).
 """
 
 from __future__ import annotations
@@ -21,12 +26,20 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import FORM, Design
 from swarmctl.formation.errors import FormationError
 from swarmctl.formation.motion import AffineField
+from swarmctl.formation.pose import PoseController, PoseError, PoseTarget, PoseTolerance
 from swarmctl.formation.spec import GainSpec
 
 if TYPE_CHECKING:
     from swarmctl.config.swarm import SwarmConfig
 
-__all__ = ["FORM", "ModeBook", "ModeError", "activation_time", "flown_h", "parse_params"]
+__all__ = ["FORM", "POSE", "ModeBook", "ModeError", "PoseRefused", "activation_time",
+           "flown_h", "parse_params"]
+
+POSE = "pose"
+# pose-control parameters of the loop itself, the rest name the target (PoseTarget.from_params)
+POSE_LOOP = {"tau": 4.0, "tol_centre": 0.2, "tol_angle": 2.0, "tol_shape": 0.02}
+POSE_PERIOD = 0.5  # s between two pose-control fields (the issue asks >= 2 Hz)
+POSE_MAX_RATE = 0.3  # 1/s: bound of |T|_2 (how fast the image may turn or stretch)
 
 RATE_HZ_MAX = 400.0  # the largest control.rate_hz a swarm config accepts (config/swarm.py)
 USEFUL_DECAY = GainSpec().min_decay  # 1/s: the slowest convergence the design step aims for
@@ -34,6 +47,15 @@ USEFUL_DECAY = GainSpec().min_decay  # 1/s: the slowest convergence the design s
 
 class ModeError(SwarmctlError):
     """A mode request the GCS refuses (the swarm keeps its current mode)."""
+
+
+class PoseRefused(ModeError):
+    """A pose target the GCS cannot steer to; ``reason`` is PoseError's: reflection,
+    degenerate or target."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def flown_h(config: SwarmConfig, design: Design) -> float:
@@ -100,6 +122,52 @@ class ModeBook:
                     f"h = {self.flown_h:g} (off-shape abscissa {a:+.3g} >= 0): the formation "
                     "would lose its shape; lower its rate/omega/kappa or raise control.h")
         return f
+
+    def field_problem(self, f: AffineField, period: float | None = None) -> str | None:
+        """Why the agents could not fly the field `f` (unscaled) at the flown h, and at the
+        control `period` if given; None if they can."""
+        if self.flown_h is None:
+            return None
+        h = self.flown_h
+        a = self.design.off_shape_abscissa(f, h)
+        if a >= -1e-9:
+            return f"unstable at h = {h:g} (off-shape abscissa {a:+.3g} >= 0)"
+        if period is not None:
+            p = self.design.max_period(f, h)
+            if p < period:
+                return (f"unstable at the control period {_duration(period)} (the largest "
+                        f"stable one is {_duration(p)})")
+        return None
+
+    def pose_controller(self, params: Mapping[str, float], A: np.ndarray, b: np.ndarray, *,
+                        max_speed: float, min_scale: float,
+                        period: float | None = None) -> PoseController:
+        """The closed loop of mode `pose` towards the target `params` names (x, y[, z],
+        heading[, pitch, roll] in degrees, scale, aspect, shear...; defaults from the measured
+        image (A, b)), with the loop's own `tau` [s] and tolerances `tol_centre` [m],
+        `tol_angle` [deg], `tol_shape` (relative). Each field it returns is slowed until
+        :meth:`field_problem` finds nothing. PoseRefused names why not."""
+        params = dict(params)
+        loop = {k: float(params.pop(k, v)) for k, v in POSE_LOOP.items()}
+        try:
+            target = PoseTarget.from_params(params, A, b)
+            tol = PoseTolerance(loop["tol_centre"], math.radians(loop["tol_angle"]),
+                                loop["tol_shape"])
+            return PoseController(
+                np.asarray(self.design.reference, dtype=float), target, tau=loop["tau"],
+                max_speed=max_speed, max_rate=POSE_MAX_RATE, min_scale=min_scale,
+                tolerance=tol,
+                stable=lambda T, t: self.field_problem(AffineField(T, t), period) is None)
+        except PoseError as exc:
+            raise PoseRefused(exc.reason, f"mode 'pose' refused ({exc.reason}): {exc}"
+                              ) from None
+
+    def check_pose(self, params: Mapping[str, float], scale: float) -> None:
+        """Refuse pose parameters no image could fly (unknown names, bad values), before any
+        take-off: the target is built against the nominal image scale x I at the origin."""
+        m = self.m
+        self.pose_controller(params, scale * np.eye(m), np.zeros(m), max_speed=1.0,
+                             min_scale=0.0)
 
     def period_problem(self, fields: Mapping[str, AffineField], period: float,
                        h_setting: str = "control.h", rate_setting: str = "control.rate_hz"

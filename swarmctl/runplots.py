@@ -11,7 +11,14 @@ statuses. Figures reuse swarmctl/plotting.py (the paper's style):
   plots/speed.png          every agent's horizontal speed vs time with the speed limit
   plots/size.png           formation size (RMS distance to the centroid) vs time
   plots/timeline.png       the mode timeline: |T|, |t| of the published field and the command
+  plots/separation.png     the smallest distance between two airborne vehicles vs time, with
+                           d_safe and the vehicles' contact distance (2 x vehicle radius)
+  plots/scales.png         the principal scales of the affine image fitted to the truth vs time,
+                           with the degenerate threshold
 Every series plot carries the mode timeline as shaded bands.
+
+Separation is computed here from truth.csv (airborne vehicles: more than AIRBORNE_UP above
+home), the same quantity the emulator's separation monitor measures (sim/separation.py).
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ class RunData:
     positions: np.ndarray  # (T, n, 3) ENU
     velocities: np.ndarray
     events: list[dict[str, Any]]
+    ids: tuple[int, ...] = ()  # vehicle (agent) id of each column of positions
 
     @property
     def t0(self) -> float:
@@ -51,7 +59,8 @@ def load_run(root: Path) -> RunData:
     tr = tracks_from_columns(cols, "time_unix", "sysid", ("east", "north", "up"),
                              ("v_east", "v_north", "v_up"))
     events = read_events(root) if lay.events.is_file() else []
-    return RunData(Path(root), design, run, tr.times, tr.positions, tr.velocities, events)
+    return RunData(Path(root), design, run, tr.times, tr.positions, tr.velocities, events,
+                   tr.ids)
 
 
 def phase_bands(data: RunData) -> list[tuple[float, float, str]]:
@@ -107,6 +116,41 @@ def mode_timeline(data: RunData, rel: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return T_norm, t_norm, command
 
 
+AIRBORNE_UP = 0.3  # m above home: a vehicle counts as flying in the separation
+
+
+def separation_series(data: RunData, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """Per truth sample: the smallest distance between two airborne vehicles (inf if fewer
+    than two fly) and that pair's ids (T, 2; 0 when none). 3D distances."""
+    P = data.positions
+    T, n = P.shape[:2]
+    dist = np.full(T, np.inf)
+    pair = np.zeros((T, 2), dtype=int)
+    if n < 2:
+        return dist, pair
+    ids = np.array(data.ids if data.ids else range(1, n + 1))
+    iu, ju = np.triu_indices(n, 1)
+    for a in range(0, T, chunk):
+        Q = P[a : a + chunk]
+        d = np.linalg.norm(Q[:, iu] - Q[:, ju], axis=2)  # (t, pairs)
+        up = Q[:, :, 2] > AIRBORNE_UP
+        d[~(up[:, iu] & up[:, ju])] = np.inf
+        k = d.argmin(axis=1)
+        dist[a : a + chunk] = d[np.arange(len(k)), k]
+        pair[a : a + chunk] = np.column_stack([ids[iu[k]], ids[ju[k]]])
+    pair[~np.isfinite(dist)] = 0
+    return dist, pair
+
+
+def scale_series(data: RunData) -> np.ndarray:
+    """Per truth sample: the principal scales (T, m) of the affine image fitted to it."""
+    from swarmctl.formation.shape import affine_image
+
+    m = int(data.design["dimension"])
+    ref = np.asarray(data.design["reference"], dtype=float)
+    return np.array([affine_image(ref, Q[:, :m]).scales for Q in data.positions])
+
+
 def write_plots(data: RunData) -> list[Path]:
     from swarmctl.plotting import plot_series, plot_trajectories
 
@@ -155,6 +199,25 @@ def write_plots(data: RunData) -> list[Path]:
                               "command (0 fly, 1 hold, 2 land)": command},
                              "1/s  |  command", bands=bands,
                              title="mode timeline: published field and command (at activation)"))
+    safety = data.run.get("safety") or {}
+    dist, _ = separation_series(data)
+    series = {"min pairwise distance": np.where(np.isfinite(dist), dist, np.nan)}
+    if safety.get("d_safe"):
+        series[f"d_safe {safety['d_safe']:g} m"] = np.full(len(rel), float(safety["d_safe"]))
+    if safety.get("vehicle_radius"):
+        contact = 2.0 * float(safety["vehicle_radius"])
+        series[f"contact {contact:g} m"] = np.full(len(rel), contact)
+    avoid = "" if not safety else (" (collision avoidance on)" if safety.get("avoid") else
+                                   " (collision avoidance OFF)")
+    paths.append(plot_series(out_dir / "separation.png", rel, series, "distance [m]",
+                             bands=bands, title="smallest distance between two airborne "
+                                                f"vehicles{avoid}"))
+    scales = scale_series(data)
+    series = {"principal scales": scales}
+    if safety.get("min_scale"):
+        series["degenerate below"] = np.full(len(rel), float(safety["min_scale"]))
+    paths.append(plot_series(out_dir / "scales.png", rel, series, "m per p* unit",
+                             bands=bands, title="principal scales of the fitted affine image"))
     return paths
 
 
@@ -174,6 +237,20 @@ def summarise(data: RunData) -> dict[str, Any]:
         for i, sc, fc in zip(st["id"], st["speed_clips"], st["fence_clips"], strict=True):
             clips[int(i)] = (int(sc), int(fc))
     kinds = ("stale", "lost", "refused")
+    avoid: dict[int, int] = {}
+    if lay.status.is_file():
+        st = read_csv(lay.status)
+        if "avoid_ticks" in st:
+            for i, n in zip(st["id"], st["avoid_ticks"], strict=True):
+                if np.isfinite(n):
+                    avoid[int(i)] = int(n)
+    dist, pair = separation_series(data)
+    safety = data.run.get("safety") or {}
+    d_safe = safety.get("d_safe")
+    finite = np.isfinite(dist)
+    k = int(np.argmin(np.where(finite, dist, np.inf))) if finite.any() else None
+    dt = np.diff(data.times, append=data.times[-1])
+    scales = scale_series(data)
     return {
         "run_dir": str(data.root),
         "duration_s": round(float(data.times[-1] - data.times[0]), 1),
@@ -183,6 +260,19 @@ def summarise(data: RunData) -> dict[str, Any]:
         "max_speed": {str(i + 1): round(float(speed[a : b + 1, i].max()), 2)
                       for i in range(speed.shape[1])},
         "clips": {str(i): {"speed": c[0], "fence": c[1]} for i, c in sorted(clips.items())},
+        "separation": {
+            "min_m": float(dist[k]) if k is not None else None,
+            "t": round(float(data.times[k] - rel0), 2) if k is not None else None,
+            "pair": pair[k].tolist() if k is not None else None,
+            "d_safe": d_safe, "avoid": safety.get("avoid"),
+            "below_d_safe_s": round(float(dt[finite & (dist < d_safe)].sum()), 2)
+            if d_safe else None,
+        },
+        "avoid_ticks": {str(i): n for i, n in sorted(avoid.items())},
+        "scales": {"final": [round(float(x), 3) for x in scales[b]] if len(scales) else None,
+                   "min_flying": round(float(scales[a : b + 1, -1].min()), 3)
+                   if b >= a and len(scales) else None,
+                   "threshold": safety.get("min_scale")},
         **{k: [e for e in data.events if e["kind"] == k] for k in kinds},
     }
 
@@ -201,6 +291,20 @@ def format_summary(s: dict[str, Any]) -> str:
     total_fc = sum(c["fence"] for c in s["clips"].values())
     lines.append(f"clips: speed {total_sc}, fence {total_fc} ticks"
                  + (" (per-agent clipping distorts the shape)" if total_sc + total_fc else ""))
+    sep = s.get("separation") or {}
+    if sep.get("min_m") is not None:
+        under = (f"; {sep['below_d_safe_s']} s below d_safe {sep['d_safe']:g} m"
+                 if sep.get("d_safe") else "")
+        lines.append(f"min separation: {sep['min_m']:.3f} m (agents {sep['pair'][0]} and "
+                     f"{sep['pair'][1]} at {sep['t']:.1f} s){under}; collision avoidance "
+                     f"{'on' if sep.get('avoid') else 'off' if sep.get('avoid') is False else '?'}"
+                     f", {sum(s.get('avoid_ticks', {}).values())} filtered ticks")
+    sc = s.get("scales") or {}
+    if sc.get("final"):
+        lines.append("principal scales (final): " + "/".join(f"{x:.2f}" for x in sc["final"])
+                     + f", smallest while flying {sc['min_flying']:.2f}"
+                     + (f" (degenerate below {sc['threshold']:g})" if sc.get("threshold")
+                        else ""))
     lines.append(f"stale events: {len(s['stale'])}, lost agents: "
                  f"{sorted({e['agent'] for e in s['lost']}) or 'none'}, refused requests: "
                  f"{len(s['refused'])}")

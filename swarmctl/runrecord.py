@@ -12,6 +12,8 @@
       gcs/events.jsonl         GCS events: mode, phase, refused, alive, gone, lost, stale, landed
       gcs/states.csv           every agent's latest bus state, sampled each GCS period
       gcs/status.csv           every AgentStatus received
+      gcs/image.csv            the affine image fitted each GCS period: shape error, size,
+                               principal scales s1..sm, degenerate, b, A (row by row)
       plots/*.png, summary.txt, summary.json   written by `swarmctl plot` / the demo
 """
 
@@ -99,6 +101,10 @@ class RunLayout:
         return self.gcs / "status.csv"
 
     @property
+    def image(self) -> Path:
+        return self.gcs / "image.csv"
+
+    @property
     def gcs_ready(self) -> Path:
         return self.gcs / "gcs-ready.json"
 
@@ -120,7 +126,14 @@ def new_run_dir(base: Path, name: str) -> Path:
 STATE_COLUMNS = ["t", "id", "t_state", "x", "y", "z", "vx", "vy", "vz", "flags"]
 STATUS_COLUMNS = ["t_rx", "id", "seq", "t", "phase", "mode_seq", "ticks", "speed_clips",
                   "fence_clips", "stale_ticks", "dropped", "overruns", "latency_last",
-                  "latency_max", "stale", "note"]
+                  "latency_max", "stale", "note", "avoid_ticks", "nearest"]
+
+
+def image_columns(m: int) -> list[str]:
+    """gcs/image.csv's columns for an m-dimensional formation."""
+    return (["t", "shape_error", "size"] + [f"s{k + 1}" for k in range(m)] + ["degenerate"]
+            + [f"b{k + 1}" for k in range(m)]
+            + [f"A{a + 1}{b + 1}" for a in range(m) for b in range(m)])
 
 
 class RunRecorder:
@@ -135,6 +148,7 @@ class RunRecorder:
         self._events = open(self.layout.events, "a", buffering=1)
         self._states, self._sw = _append_csv(self.layout.states, STATE_COLUMNS)
         self._status, self._tw = _append_csv(self.layout.status, STATUS_COLUMNS)
+        self._image = self._iw = None  # opened with the first image (its dimension)
         self._closed = False
         if restarted:
             self.event("gcs-restart", reason="a ground station ran in this run directory before")
@@ -162,6 +176,20 @@ class RunRecorder:
                                    *(f"{v:.4f}" for v in s.velocity), s.flags])
             self._maybe_flush()
 
+    def image(self, t: float, shape_err: float | None, size: float | None, img: Any) -> None:
+        """One fitted image (swarmctl.formation.shape.AffineImage) of the GCS period at t."""
+        with self._lock:
+            if self._closed:
+                return
+            if self._image is None:
+                self._image, self._iw = _append_csv(self.layout.image,
+                                                    image_columns(len(img.b)))
+            num = lambda x: "" if x is None else f"{x:.6g}"
+            self._iw.writerow([f"{t:.4f}", num(shape_err), num(size),
+                               *(f"{v:.5g}" for v in img.scales), int(img.degenerate),
+                               *(f"{v:.5g}" for v in img.b),
+                               *(f"{v:.5g}" for v in np.asarray(img.A).ravel())])
+
     def status(self, s: AgentStatus) -> None:
         with self._lock:
             if self._closed:
@@ -169,12 +197,16 @@ class RunRecorder:
             self._tw.writerow([f"{time.time():.4f}", s.id, s.seq, f"{s.t:.4f}", s.phase.name,
                                s.mode_seq, s.ticks, s.speed_clips, s.fence_clips, s.stale_ticks,
                                s.dropped, s.overruns, f"{s.latency_last:.6f}",
-                               f"{s.latency_max:.6f}", " ".join(map(str, s.stale)), s.note])
+                               f"{s.latency_max:.6f}", " ".join(map(str, s.stale)), s.note,
+                               s.avoid_ticks, "" if s.nearest == float("inf") else
+                               f"{s.nearest:.4f}"])
 
     def _maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush > 1.0:
             self._states.flush()
             self._status.flush()
+            if self._image is not None:
+                self._image.flush()
             self._last_flush = time.monotonic()
 
     def close(self) -> None:
@@ -182,9 +214,10 @@ class RunRecorder:
             if self._closed:
                 return
             self._closed = True
-            for f in (self._events, self._states, self._status):
-                f.flush()
-                f.close()
+            for f in (self._events, self._states, self._status, self._image):
+                if f is not None:
+                    f.flush()
+                    f.close()
 
 
 def _jsonable(value: Any) -> Any:

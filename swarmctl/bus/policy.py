@@ -4,7 +4,8 @@ Identities are the names every session authenticates with (Zenoh usrpwd user nam
 common names of TLS certificates):
 
     gcs          the ground station: the only identity that commands the swarm
-    agent-<i>    agent i: publishes only its own state, pose and status
+    agent-<i>    agent i: publishes only its own state, pose and status (also on the
+                 proximity key of its cell), hears the vehicles near it
     operator     `swarmctl status/mode/land` and the launcher: reads, and asks the GCS
     router       a Zenoh router between hosts: relays the swarm's traffic (fully trusted)
 
@@ -83,9 +84,9 @@ GRANTS: dict[str, dict[Action, tuple[str, ...]]] = {
     },
     "agent": {
         Action.PUBLISH: ("{root}/agent/{i}/state", "{root}/agent/{i}/pose",
-                         "{root}/agent/{i}/status"),
+                         "{root}/agent/{i}/status", "{root}/near/*/*/{i}"),
         Action.SUBSCRIBE: ("{root}/mode", "{root}/cmd", "{root}/agent/{i}/cmd",
-                           "{root}/agent/{j}/state"),
+                           "{root}/agent/{j}/state", "{root}/near/**"),
         Action.QUERY: ("{root}/mode",),
         Action.TOKEN: ("{root}/alive/agent/{i}",),
         Action.WATCH: ("{root}/alive/agent/*", "{root}/alive/gcs"),

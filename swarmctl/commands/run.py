@@ -19,6 +19,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents under real-time round-robin scheduling once airborne "
                              "(auto: from 50 agents, when the host allows it; docs/runtime.md)")
+    parser.add_argument("--no-avoid", dest="avoid", action="store_false", default=None,
+                        help="fly without collision avoidance (the config's safety.avoid), "
+                             "e.g. to compare")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
 
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
-                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime)
+                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime,
+                   avoid=args.avoid)
     code = Launch(plan, quiet=args.quiet).run()
     if not args.no_plots:
         from swarmctl.runplots import report

@@ -1,5 +1,8 @@
 """`swarmctl status [--watch]`: a table of the running swarm — agents alive, phase, position,
-speed, clips, stale links — plus the GCS's mode, mission phase and shape error."""
+speed, clips and collision-avoidance interventions, the nearest vehicle each senses, stale
+links — plus the GCS's mode, mission phase, shape error, the image's principal scales (and
+whether it is degenerate), the pose controller's deviation and the smallest separation the
+agents sense."""
 
 from __future__ import annotations
 
@@ -57,10 +60,22 @@ def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
             f"{'-' if err is None else f'{err:.4f}'}, size "
             f"{'-' if size is None else f'{size:.2f} m'}"
             + (f", LOST {summary['lost']}" if summary.get("lost") else ""))
+        extra = []
+        if summary.get("scales"):
+            extra.append("scales " + "/".join(f"{x:.2f}" for x in summary["scales"])
+                         + (" DEGENERATE" if summary.get("degenerate") else ""))
+        if summary.get("nearest") is not None:
+            extra.append(f"nearest pair {summary['nearest']:.2f} m")
+        pose = summary.get("pose")
+        if pose:
+            extra.append(f"pose off by {pose['centre_m']:.2f} m, {pose['angle_deg']:.1f} deg, "
+                         f"shape {pose['shape']:.3f}" + (" (reached)" if pose["done"] else ""))
+        if extra:
+            lines.append("  " + ", ".join(extra))
     else:
         lines.append("ground station: no answer")
     lines.append(f"{'id':>3} {'phase':<18} {'x':>8} {'y':>8} {'z':>6} {'speed':>6} {'age':>5} "
-                 f"{'clips':>11} {'stale':<10} latency")
+                 f"{'clips':>11} {'avoid':>6} {'near':>6} {'stale':<10} latency")
     clipped = False
     for i in sorted(set(states) | set(status)):
         s, st = states.get(i), status.get(i)
@@ -71,8 +86,11 @@ def table(summary: dict | None, states: dict, status: dict, now: float) -> str:
         clipped |= bool(st and (st.speed_clips or st.fence_clips))
         stale = ",".join(map(str, st.stale)) if st and st.stale else ""
         lat = f"{st.latency_last * 1e3:.2f} ms" if st else "-"
+        avoid = str(st.avoid_ticks) if st else "-"
+        near = f"{st.nearest:.2f}" if st and math.isfinite(st.nearest) else "-"
         lines.append(f"{i:>3} {st.phase.name if st else '?':<18} {pos[0]:8.2f} {pos[1]:8.2f} "
-                     f"{pos[2]:6.2f} {speed:6.2f} {age:5.2f} {clips:>11} {stale:<10} {lat}")
+                     f"{pos[2]:6.2f} {speed:6.2f} {age:5.2f} {clips:>11} {avoid:>6} {near:>6} "
+                     f"{stale:<10} {lat}")
     if clipped:
         lines.append("note: clips (speed/fence) are per-agent and distort the shape; lower kappa")
     return "\n".join(lines)

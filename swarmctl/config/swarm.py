@@ -28,9 +28,12 @@ LOST_ACTIONS = ("hold", "land")
 TIMEOUT_ACTIONS = ("continue", "abort")
 BUS_MODES = ("peer", "client")
 
-__all__ = ["Bus", "Control", "Mission", "MissionPhase", "Origin", "Scatter", "SwarmConfig",
-           "Until", "Vehicles", "default_mission", "load_mission", "load_swarm", "parse_mission",
-           "parse_swarm"]
+__all__ = ["Bus", "Control", "Mission", "MissionPhase", "Origin", "Safety", "Scatter",
+           "SwarmConfig", "Until", "Vehicles", "default_mission", "load_mission", "load_swarm",
+           "parse_mission", "parse_swarm"]
+
+POSE = "pose"  # the GCS's closed-loop pose mode (swarmctl/gcs.py), not a field of the design
+POSE_TIMEOUT = 60.0  # s: a pose phase ends within tolerance, or after this by default
 
 
 def _resolve(base: Path, value: Path) -> Path:
@@ -50,6 +53,14 @@ class Until:
                                           doc="RMS distance of the agents to their centroid")
     size_at_most: float | None = setting(None, gt=0, units="m",
                                          doc="RMS distance of the agents to their centroid")
+    min_scale: float | None = setting(None, gt=0, units="m",
+                                      doc="with converged: and the image's smallest principal "
+                                          "scale (m per p* unit) at least this")
+
+    def __post_init__(self) -> None:
+        if self.min_scale is not None and self.converged is None:
+            raise invalid("min_scale", "qualifies `converged` (the shape is reached and not "
+                          "flat), alone it ends nothing", "add e.g. converged: 0.02")
 
     def empty(self) -> bool:
         return all(v is None for v in (self.elapsed, self.converged, self.size_at_least,
@@ -90,6 +101,8 @@ class MissionPhase:
         if self.params and action != "mode":
             raise invalid("params", f"parameters only apply to a mode phase, not {action!r}",
                           "remove them")
+        if mode == POSE and self.timeout is None:  # it ends within tolerance, or then
+            object.__setattr__(self, "timeout", POSE_TIMEOUT)
         if action in ("mode", "hold") and self.until.empty() and self.timeout is None:
             raise invalid("", f"phase {self.name!r} never ends",
                           "give 'until' (elapsed, converged, size_at_least, size_at_most) or "
@@ -248,6 +261,38 @@ class Failsafe:
                           "make it at least 2 s")
 
 
+@settings
+class Safety:
+    """Flight safety (docs/flight-safety.md): every agent's collision-avoidance filter keeps
+    each vehicle it senses at least ``d_safe`` away (2D formations: horizontally), and the GCS
+    calls an image whose smallest principal scale is under ``min_scale`` degenerate."""
+
+    avoid: bool = setting(True, doc="collision avoidance on every agent (`swarmctl run "
+                                    "--no-avoid` turns it off to compare)")
+    vehicle_radius: float = setting(0.3, gt=0, le=10, units="m",
+                                    doc="the vehicles' size: props included")
+    d_safe: float | None = setting(None, gt=0, units="m",
+                                   doc="distance kept between vehicle centres; null: 2 x "
+                                       "vehicle_radius + 0.4 m (position error, latency)")
+    gamma: float = setting(4.0, gt=0, le=100, units="1/s",
+                           doc="barrier gain: how fast vehicles may approach d_safe; "
+                               "gamma / control.rate_hz <= 1")
+    sensing_radius: float | None = setting(None, gt=0, units="m",
+                                           doc="proximity keys heard; null: what the filter "
+                                               "can need at the speed limit")
+    near_period: float = setting(0.5, gt=0, le=5, units="s",
+                                 doc="agents' states on the proximity keys, every tick while "
+                                     "a non-neighbour may soon matter")
+    min_scale: float | None = setting(None, gt=0, units="m",
+                                      doc="smallest principal scale (m per p* unit) of a "
+                                          "non-degenerate image; null: scale / 4")
+
+    @property
+    def distance(self) -> float:
+        """d_safe, or its default from the vehicle radius."""
+        return self.d_safe if self.d_safe is not None else 2.0 * self.vehicle_radius + 0.4
+
+
 def _zenoh_endpoints(endpoints: tuple[str, ...]) -> None:
     for k, ep in enumerate(endpoints):
         if "/" not in ep:
@@ -293,9 +338,29 @@ class SwarmConfig:
     bus: Bus = setting(factory=Bus, doc="the Zenoh bus")
     failsafe: Failsafe = setting(factory=Failsafe, doc="the agents' own ground-station-loss "
                                                        "failsafe")
+    safety: Safety = setting(factory=Safety, doc="collision avoidance and degenerate images")
     mission: Path | None = setting(None, doc="default mission of `swarmctl run`, relative to "
                                              "this file")
     source: str = internal("")
+
+    def __post_init__(self) -> None:
+        sf = self.safety
+        if sf.avoid and sf.gamma / self.control.rate_hz > 1.0 + 1e-12:
+            raise invalid("safety.gamma", f"{sf.gamma:g} 1/s at {self.control.rate_hz:g} Hz "
+                          "(gamma x control period > 1): separation is not guaranteed "
+                          "between ticks", f"lower it to <= {self.control.rate_hz:g} or raise "
+                          "control.rate_hz")
+        if sf.avoid and self.vehicles.scatter.min_separation < sf.distance:
+            raise invalid("vehicles.scatter.min_separation",
+                          f"{self.vehicles.scatter.min_separation:g} m is under safety.d_safe "
+                          f"({sf.distance:g} m): the vehicles would start closer than the "
+                          "filter keeps them", "raise it to at least d_safe")
+
+    @property
+    def min_scale(self) -> float:
+        """Below this smallest principal scale an image is degenerate (GCS, missions)."""
+        m = self.safety.min_scale
+        return m if m is not None else self.scale / 4.0
 
 
 def parse_swarm(data: Any, source: str = "<swarm>") -> SwarmConfig:

@@ -182,3 +182,51 @@ def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
         launch.agent_realtime("on", 100)
     with pytest.raises(launch.LaunchError, match="--realtime 'yes': expected auto, on or off"):
         launch.agent_realtime("yes", 8)
+
+
+def test_prepare_passes_the_safety_section_and_no_avoid_turns_it_off(tmp_path):
+    cfg = _config(tmp_path, GOOD)
+    with open(cfg, "a") as f:
+        f.write("safety: {vehicle_radius: 0.2, gamma: 5, near_period: 0.4}\n")
+    plan = prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    s = json.loads(plan.layout.agent_settings(3).read_text())["avoidance"]
+    assert s["on"] is True and s["d_safe"] == pytest.approx(0.8)  # 2 x 0.2 + 0.4
+    assert s["gamma"] == 5 and s["near_period"] == 0.4 and s["lead"] == 0.3  # vehicles.tau
+    # peer mesh: the proximity keys through a client session of the router
+    assert s["bus"]["mode"] == "client" and s["bus"]["connect"] == [plan.hub]
+    run = json.loads(plan.layout.run_json.read_text())
+    assert run["safety"]["avoid"] is True and run["safety"]["d_safe"] == pytest.approx(0.8)
+    off = prepare(cfg, design=octagon8(), run_dir=tmp_path / "off", avoid=False)
+    assert json.loads(off.layout.agent_settings(3).read_text())["avoidance"]["on"] is False
+
+
+@pytest.mark.parametrize("safety, problem", [
+    ("{gamma: 60}", "safety.gamma: 60 1/s at 50 Hz"),
+    ("{d_safe: 1.5}", "vehicles.scatter.min_separation: 1 m is under safety.d_safe (1.5 m)"),
+])
+def test_unsafe_safety_settings_are_refused(tmp_path, safety, problem):
+    from swarmctl.config import ConfigError
+
+    cfg = _config(tmp_path, GOOD, control="h: 1.0, rate_hz: 50")
+    with open(cfg, "a") as f:
+        f.write(f"safety: {safety}\n")
+    with pytest.raises(ConfigError, match=problem.replace("(", r"\(").replace(")", r"\)")):
+        prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_3d_take_off_altitudes_make_the_start_full_dimensional(tmp_path):
+    from pathlib import Path
+
+    from swarmctl.formation.shape import affine_image
+
+    cage = Path(__file__).resolve().parents[2] / "configs" / "cage3d.yaml"
+    cfg = tmp_path / "s3d.yaml"
+    cfg.write_text(f"name: s3d\nformation: {cage}\nscale: 3\n"
+                   "vehicles: {altitude: 8, scatter: {radius: 3, min_separation: 1.5, seed: 2}}\n")
+    plan = prepare(cfg, mode="pitch", duration=5, run_dir=tmp_path / "run")
+    z = [json.loads(plan.layout.agent_settings(i).read_text())["altitude"] for i in range(1, 9)]
+    assert len(set(np.round(z, 3))) == 8 and min(z) >= 1.0
+    start = np.column_stack([plan.homes, z])  # where the vehicles stop climbing
+    img = affine_image(np.asarray(plan.design.reference), start, plan.config.min_scale)
+    assert not img.degenerate and img.scales[-1] > 1.5  # flat take-off: ~0.03 (issue 13)

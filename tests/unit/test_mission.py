@@ -86,3 +86,29 @@ def test_elapsed_condition_is_exact(limit, t):
                                   {"action": "land"}]}, "m.yaml")
     reason = end_reason(m.phases[1], 0.0, obs(t))
     assert (reason is not None) == (t >= limit)
+
+
+def test_min_scale_qualifies_convergence_and_a_pose_phase_ends_within_tolerance():
+    import pytest
+
+    from swarmctl.config import ConfigError
+
+    m = parse_mission({"phases": [
+        {"action": "takeoff"},
+        {"mode": "pitch", "until": {"converged": 0.02, "min_scale": 1.5}, "timeout": 60},
+        {"name": "move", "mode": "pose", "params": {"x": 1.0}},
+        {"action": "land"}]}, "m.yaml")
+    qualified, pose = m.phases[1], m.phases[2]
+    flat = Observation(5.0, 8, 8, 8, 0.001, 3.0, (), (3.0, 2.9, 0.01))
+    full = Observation(5.0, 8, 8, 8, 0.001, 3.0, (), (3.0, 2.9, 2.0))
+    assert end_reason(qualified, 0.0, flat) is None  # converged, but flat: not the shape
+    assert "smallest scale 2.00 >= 1.5" in end_reason(qualified, 0.0, full)
+    assert end_reason(qualified, 0.0, Observation(5.0, 8, 8, 8, 0.001, 3.0)) is None  # no fit
+    assert pose.timeout == 60.0 and end_reason(pose, 0.0, full) is None
+    done = Observation(5.0, 8, 8, 8, 0.001, 3.0, (), (3.0, 3.0, 3.0), pose_done=True)
+    assert "pose reached" in end_reason(pose, 0.0, done)
+    assert "converged" in end_reason(qualified, 0.0, done)  # pose_done ends pose phases only
+    with pytest.raises(ConfigError, match="min_scale: qualifies `converged`"):
+        parse_mission({"phases": [{"action": "takeoff"},
+                                  {"mode": "form", "until": {"min_scale": 1.0}},
+                                  {"action": "land"}]}, "m.yaml")

@@ -34,9 +34,13 @@ COMMANDS = [K.mode, K.cmd_all] + [K.agent_cmd(i) for i in range(1, 9)]
 def test_the_templates_are_the_swarm_keys() -> None:
     """A renamed key in keys.py must show up here, not as a silently dead rule."""
     g = {gr.action: gr.keys for gr in POLICY.grants("agent-3")}
-    assert set(g[Action.PUBLISH]) == {K.state(3), K.pose(3), K.status(3)}
+    assert set(g[Action.PUBLISH]) == {K.state(3), K.pose(3), K.status(3),
+                                      f"{K.root}/near/*/*/3"}
     assert set(g[Action.SUBSCRIBE]) == {K.mode, K.cmd_all, K.agent_cmd(3), K.state(1),
-                                        K.state(2), K.state(4), K.state(5)}
+                                        K.state(2), K.state(4), K.state(5), K.all_near}
+    assert POLICY.allows("agent-3", Action.PUBLISH, K.near((-2, 5), 3))
+    assert not POLICY.allows("agent-3", Action.PUBLISH, K.near((-2, 5), 4))
+    assert POLICY.allows("agent-3", Action.SUBSCRIBE, K.near_cell((-2, 5)))
     assert g[Action.TOKEN] == (K.alive_agent(3),)
     assert set(g[Action.WATCH]) == {K.alive_agents, K.alive_gcs}
     assert g[Action.QUERY] == (K.mode,)
@@ -115,7 +119,7 @@ def test_mesh_acls_match_openers_by_name_and_links_opened_by_zid() -> None:
     assert all(r["permission"] == "allow" for r in acl["rules"])
     puts = {k for r in _rules_of(acl, "agent-5") if r["flows"] == ["ingress"]
             and r["messages"] == ["put"] for k in r["key_exprs"]}
-    assert puts == {K.state(5), K.pose(5), K.status(5)}
+    assert puts == {K.state(5), K.pose(5), K.status(5), f"{K.root}/near/*/*/5"}
     gcs_puts = {k for r in _rules_of(acl, "gcs") if r["flows"] == ["ingress"]
                 and r["messages"] == ["put"] for k in r["key_exprs"]}
     assert gcs_puts == {K.mode, K.cmd_all, f"{K.root}/agent/*/cmd"}
