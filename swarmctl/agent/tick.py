@@ -17,14 +17,17 @@ shape re-acquires it gently instead of at full speed.
 Collision avoidance (``Controller.avoid``, docs/flight-safety.md): the formation command (zero
 in hold) goes through the agent's safety filter (swarmctl/avoidance.py) before the limits, with
 every airborne vehicle the agent senses (its neighbours' states and the proximity store's:
-``TickInput.nearby``) as a pairwise constraint. The filter works on *lead points*
-``p + lead v``: for a vehicle that follows its velocity command through a first-order lag of
-time constant ``lead``, ``d/dt (p + lead v) = u`` exactly, so the barrier's single-integrator
-guarantee holds for the lead points, and the true positions (``lead |v|`` behind them, and
-slow wherever the filter brakes) keep the distance too. Other vehicles' states are extrapolated
-by their age (``p + age v``, age capped at ``stale_after``). A vehicle that says it filters
-too (``AVOID_ON``, fresh) takes half of each pair's constraint; any other takes none (it is
-treated as standing still), so this agent takes all of it.
+``TickInput.nearby``) as a pairwise constraint. Vehicle lag: for a vehicle that follows its
+velocity command through a first-order lag of time constant ``lead``, its *lead point*
+``p + lead v`` moves exactly with the command (``d/dt (p + lead v) = u``), so the barrier's
+single-integrator guarantee holds for lead points, where a barrier on positions would let
+lagging vehicles overshoot d_safe when they brake. A vehicle sliding past another has its lead
+point running ahead of it, outward, so per pair the filter keeps the *smaller* of the two
+separations above d_safe: between the lead points, or between the current positions (the
+offline lagged loop then keeps both within a few millimetres). Other vehicles' states are
+extrapolated by their age (``p + age v``, age capped at ``stale_after``). A vehicle that says it
+filters too (``AVOID_ON``, fresh) takes half of each pair's constraint; any other takes none (it
+is treated as standing still), so this agent takes all of it.
 """
 
 from __future__ import annotations
@@ -311,16 +314,19 @@ class Controller:
             p, v = st.position, st.velocity
             qx, qy, qz = p[0] + age * v[0], p[1] + age * v[1], p[2] + age * v[2]
             lx, ly, lz = qx + lead * v[0], qy + lead * v[1], qz + lead * v[2]
-            dx, dy = qx - ox, qy - oy
-            d2 = dx * dx + dy * dy + ((qz - oz) ** 2 if m == 3 else 0.0)
+            # separations now (q) and of the lead points (l): the filter keeps the smaller
+            ax, ay, az = ox - qx, oy - qy, oz - qz
+            bx, by, bz = me[0] - lx, me[1] - ly, me[2] - lz
+            d2 = ax * ax + ay * ay + (az * az if m == 3 else 0.0)
+            l2 = bx * bx + by * by + (bz * bz if m == 3 else 0.0)
             if d2 < near2:
                 near2 = d2
-            if st.id not in nb:
-                dx, dy = lx - me[0], ly - me[1]
-                l2 = dx * dx + dy * dy + ((lz - me[2]) ** 2 if m == 3 else 0.0)
-                if l2 < far2:
-                    far2 = l2
-            points.append((lx, ly, lz))
+            if st.id not in nb and l2 < far2:
+                far2 = l2
+            if d2 < l2:  # the other as the filter sees it, from the own lead point
+                points.append((me[0] - ax, me[1] - ay, me[2] - az))
+            else:
+                points.append((lx, ly, lz))
             ids.append(st.id)
             share = 0.5 if st.flags & AVOID_ON and now - st.t <= cap else 1.0
             all_half = all_half and share == 0.5

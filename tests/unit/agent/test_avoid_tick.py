@@ -137,3 +137,11 @@ def test_the_loop_feeds_the_proximity_store_and_records_the_filter(tmp_path) -> 
     assert float(table[0]["vx_cmd"]) < 0  # pushed west, away from vehicle 9 (0.9 m east)
     assert float(table[0]["nearest"]) == pytest.approx(0.9, abs=1e-3)
     assert ctl.avoid_ticks == sum(int(r["avoid"]) for r in table) >= 1
+
+
+def test_sliding_past_a_vehicle_keeps_the_current_separation_too() -> None:
+    """Moving north at 3 m/s past a vehicle 1.05 m east: the own lead point (lag 0.3 s) is
+    0.9 m ahead, 1.38 m from it, but the vehicles are 1.05 m apart now: the filter keeps the
+    smaller separation, so the pull east is bounded by the budget of 1.05 m."""
+    d = tick(controller(h=5.0, lead=0.3), (1.05, 0.0, 5.0), v=(0.0, 3.0, 0.0))
+    assert d.avoided and d.v[0] == pytest.approx(budget(1.05), rel=1e-6)
