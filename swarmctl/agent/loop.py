@@ -60,6 +60,9 @@ class NeighbourPort(Protocol):
 class ProximityPort(Protocol):
     """What the loop needs of swarmctl.bus.proximity.ProximityStore."""
 
+    published: int  # own states put on the proximity keys so far
+    received: int  # other vehicles' states taken so far
+
     def sense(self, position: tuple[float, float, float] | None, now: float) -> list: ...
 
 
@@ -154,11 +157,16 @@ class ControlLoop:
         self.stats.lateness.append(late)
         self.records.add((t_k, k, own or (0.0, 0.0, 0.0), d.v, d.mode_seq, d.hold,
                           d.speed_clipped, d.fence_clipped, latency, late, published, sent_wall,
-                          d.ages, d.avoided, d.avoid_infeasible, d.nearest))
+                          d.ages, d.avoided, d.avoid_infeasible, d.nearest,
+                          *self._near_counts()))
         if self.status():
             self.records.flush()  # readers (GCS, tests) see rows within one status period
         self.realtime.publishing()  # the next tick starts at the higher level
         return None
+
+    def _near_counts(self) -> tuple[int, int]:
+        near = self.proximity
+        return (near.published, near.received) if near is not None else (0, 0)
 
     def _latency(self, sent: float, snapshot: list) -> float:
         """Newest neighbour state received -> setpoint sent (NaN: no neighbour state yet)."""

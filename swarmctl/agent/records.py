@@ -9,7 +9,7 @@ from pathlib import Path
 
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
              "speed_clip", "fence_clip", "latency", "lateness", "published", "sent",
-             "avoid", "avoid_infeasible", "nearest")
+             "avoid", "avoid_infeasible", "nearest", "near_pub", "near_rx")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
 AVOID_NOTE = "collision avoidance changed the command (it distorts the shape)"
 
@@ -49,7 +49,8 @@ class TickLog:
                              + "\n")
         self._rows: list[tuple] = []
         # one tuple a tick: (t, k, own, v_cmd, mode seq, hold, speed clip, fence clip,
-        # latency, lateness, published, sent, ages, avoid, avoid infeasible, nearest)
+        # latency, lateness, published, sent, ages, avoid, avoid infeasible, nearest, proximity
+        # states published and received so far)
         self.add = self._rows.append
 
     def flush(self) -> None:
@@ -58,10 +59,10 @@ class TickLog:
         self._file.write("".join(
             f"{t:.3f},{k},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},{v[0]:.4f},{v[1]:.4f},{v[2]:.4f},"
             f"{seq},{hold:d},{sc:d},{fc:d},{lat:.6f},{late:.6f},{pub:.6f},{sent:.6f},"
-            f"{av:d},{inf:d},{'' if near == math.inf else f'{near:.4f}'},"
+            f"{av:d},{inf:d},{'' if near == math.inf else f'{near:.4f}'},{npub},{nrx},"
             + ",".join("" if a is None else f"{a:.4f}" for a in ages) + "\n"
-            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages, av, inf, near
-            in rows))
+            for t, k, p, v, seq, hold, sc, fc, lat, late, pub, sent, ages, av, inf, near,
+            npub, nrx in rows))
         self._file.flush()
 
     def close(self) -> None:

@@ -93,7 +93,7 @@ class AgentRuntime:
         self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
         av = s.avoidance
         avoid = Avoid(av.barrier(s.max_speed), av.lead, av.report_after,
-                      av.fast_within(s.max_speed)) if av.on else None
+                      av.near_period) if av.on else None
         self.ctl = Controller(s.row, s.h, s.dimension, s.control_period, s.stale_after,
                               s.limits(), Command.FLY if s.initial_command == "fly"
                               else Command.HOLD, gcs_lost_after=s.gcs_lost_after,
@@ -328,9 +328,10 @@ class AgentRuntime:
         if pose:
             self._last_pose = t
             self.pose_pub.put(payload)
-        near = self.proximity
-        if near is not None and self.ctl.flags & AIRBORNE and (
-                self.ctl.near_urgent or t - self._last_near >= self.s.avoidance.near_period):
+        near, ctl = self.proximity, self.ctl
+        # as often as the nearest non-neighbour needs it (tick-aligned: half a period early)
+        if near is not None and ctl.flags & AIRBORNE and t - self._last_near >= (
+                ctl.avoid.publish_period(ctl.near_gap) - 0.5 * self.s.control_period):
             self._last_near = t
             near.publish(payload, p)
 

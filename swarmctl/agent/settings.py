@@ -70,8 +70,8 @@ class Avoidance:
                                            doc="vehicles heard on the proximity keys; null: "
                                                "what the filter can need at max_speed")
     near_period: float = setting(0.5, gt=0, le=5, units="s",
-                                 doc="between the own states on the proximity keys, every tick "
-                                     "while a non-neighbour may soon matter")
+                                 doc="at most this between the own states on the proximity keys; "
+                                     "more often as a non-neighbour comes near")
     report_after: float = setting(3.0, gt=0, units="s",
                                   doc="the filter holding the agent still this long is reported "
                                       "(log, status)")
@@ -91,10 +91,6 @@ class Avoidance:
         return (self.barrier(max_speed).relevant_distance()
                 + 2.0 * max_speed * (self.lead + self.near_period + latency))
 
-    def fast_within(self, max_speed: float) -> float:
-        """A non-neighbour's lead point nearer than this [m] may matter to the filter before
-        the next ``near_period``: the own state then goes on the proximity keys every tick."""
-        return self.barrier(max_speed).relevant_distance() + 2.0 * max_speed * self.near_period
 
 
 def _swarm_name(name: str) -> None:

@@ -101,20 +101,30 @@ class Avoid:
 
     ``lead``: the vehicles' velocity lag [s] (filter on lead points, module docstring);
     ``report_after``: the filter holding the agent (almost) still for longer than this [s] is
-    reported (a deadlock the formation will not resolve); ``fast_within``: a non-neighbour's
-    lead point closer than this [m] asks for the own state on the proximity keys every tick
-    (``Controller.near_urgent``) instead of every ``near_period``.
+    reported (a deadlock the formation will not resolve); ``near_period``: the longest time
+    between two own states on the proximity keys (:meth:`publish_period`); ``latency``: what
+    a proximity state may take to arrive [s].
     """
 
     barrier: Barrier
     lead: float = 0.0
     report_after: float = 3.0
-    fast_within: float = math.inf
+    near_period: float = 0.5
+    latency: float = 0.02
     filter: SafetyFilter = field(init=False)
     _barriers: dict = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         self.filter = SafetyFilter(self.barrier)
+
+    def publish_period(self, gap: float) -> float:
+        """How long the own state may wait before it goes on the proximity keys again while
+        the nearest non-neighbour's lead point is `gap` m away: until the two could close to
+        the barrier's relevant distance (lead points move at most at v_max each), less the
+        latency, at most ``near_period``. (Graph neighbours get every state anyway.)"""
+        b = self.barrier
+        return min(self.near_period, max(0.0, (gap - b.relevant_distance()) /
+                                         (2.0 * b.max_speed) - self.latency))
 
     def at_speed(self, max_speed: float) -> None:
         """Fly the speed ball of `max_speed` (the ramped limit after a forced hold)."""
@@ -175,7 +185,7 @@ class Controller:
     avoid_ticks: int = 0  # ticks whose command the filter changed (they distort the shape)
     avoid_infeasible: int = 0  # ... of which boxed in: the least-violating stop was flown
     nearest: float = math.inf  # m, the nearest sensed vehicle on the last tick
-    near_urgent: bool = False  # a non-neighbour is near: publish on the proximity keys often
+    near_gap: float = math.inf  # m to the nearest non-neighbour's lead point (last tick)
     avoid_stopped_for: float = 0.0  # s the filter has held the agent still (0: it does not)
     avoid_stalls: int = 0  # times that lasted over report_after (reported)
 
@@ -261,7 +271,7 @@ class Controller:
             u, avoided, infeasible = self._avoid(inp, own, u, limits, events)
             out = command(own, others, self.coeffs, m, limits, self.period, hold=hold, u=u)
         else:
-            self.nearest, self.near_urgent = math.inf, False
+            self.nearest, self.near_gap = math.inf, math.inf
             out = command(own, others, self.coeffs, self.dimension, limits, self.period,
                           hold=hold)
         self.ticks += 1
@@ -332,7 +342,7 @@ class Controller:
             all_half = all_half and share == 0.5
             shares.append(share)
         self.nearest = math.sqrt(near2)
-        self.near_urgent = far2 < av.fast_within * av.fast_within
+        self.near_gap = math.sqrt(far2)
         av.at_speed(limits.max_speed)
         extra = fence_constraints(own, m, self.period, limits.fence_min, limits.fence_max,
                                   limits.fence_radius) if points else ()

@@ -14,6 +14,11 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
   bus msgs/s    states published (N x achieved rate) and delivered to subscribers (sum of
                 neighbour counts x rate; the GCS listens to the low-rate poses only)
   shape error   truth at the end of the hold (distance to S, relative)
+  avoidance     `--avoid on|off|both`: collision avoidance as `swarmctl run` flies it (on) or
+                not; the router's CPU (it carries the proximity keys), per agent the proximity
+                keys' states published and received per second (near pub/rx: the cost of the
+                proximity subscription; the agents' CPU above includes it), the share of ticks
+                the filter changed (filt%), and the smallest separation on truth (min sep)
 
 Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/swarm_n<N>.yaml
 (sparse: Delaunay edges, ~5.5 neighbours; shipped for 50 and 100), configs/bench/rand_n<N>.yaml
@@ -55,6 +60,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "router and agents as clients")
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents' real-time scheduling (as `swarmctl run --realtime`)")
+    parser.add_argument("--avoid", choices=("on", "off", "both"), default="on",
+                        help="collision avoidance on the agents (on: as `swarmctl run`); both: "
+                             "every size twice, to compare the cost")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -97,8 +105,8 @@ def bus_mode(n: int, choice: str = "auto") -> str:
 
 
 def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float,
-                bus: str = "auto") -> Path:
-    cfg = d / f"bench{n}-{rate:g}.yaml"
+                bus: str = "auto", avoid: bool = True) -> Path:
+    cfg = d / f"bench{n}-{rate:g}{'' if avoid else '-noavoid'}.yaml"
     stale = max(0.5, 5.0 / rate)
     cfg.write_text(
         f"bus: {{mode: {bus_mode(n, bus)}}}\n"
@@ -106,7 +114,8 @@ def _swarm_file(d: Path, n: int, formation: Path, rate: float, h: float,
         f"vehicles: {{altitude: 3.0, speed_limit: 3.0, geofence_radius: 1000, "
         f"scatter: {{radius: 1.5, min_separation: 1.0, seed: {n}}}}}\n"
         f"control: {{h: {h:.6g}, rate_hz: {rate:g}, stale_after: {stale:g}, "
-        f"activation_margin: {max(0.3, 10.0 / rate):g}}}\n")
+        f"activation_margin: {max(0.3, 10.0 / rate):g}}}\n"
+        f"safety: {{avoid: {str(avoid).lower()}}}\n")
     return cfg
 
 
@@ -196,14 +205,33 @@ def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: fl
     return np.concatenate(out) if out else np.array([])
 
 
+def avoidance_costs(csvs: dict[int, dict], t_a: float, t_b: float) -> dict:
+    """Per agent and second of [t_a, t_b]: proximity states published and received (the
+    agents' CSVs carry the running counts), and the share of ticks the filter changed."""
+    pub = rx = ticks = filtered = 0.0
+    for c in csvs.values():
+        sel = np.flatnonzero((c["t"] >= t_a) & (c["t"] <= t_b))
+        if len(sel) < 2 or "near_pub" not in c:
+            continue
+        a, b = sel[0], sel[-1]
+        pub += c["near_pub"][b] - c["near_pub"][a]
+        rx += c["near_rx"][b] - c["near_rx"][a]
+        ticks += len(sel)
+        filtered += float(np.nansum(c["avoid"][sel]))
+    per = lambda x: round(x / len(csvs) / (t_b - t_a), 1) if csvs and t_b > t_a else 0.0
+    return {"near_pub_per_s": per(pub), "near_rx_per_s": per(rx),
+            "filtered_pct": round(100.0 * filtered / ticks, 2) if ticks else 0.0}
+
+
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
-              design: Design, bus: str = "auto", realtime: str = "auto") -> dict:
+              design: Design, bus: str = "auto", realtime: str = "auto",
+              avoid: bool = True) -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
     h = min(design.h, 1.5 / design.stress.lambda_max)
-    cfg = _swarm_file(workdir, n, formation, rate, h, bus)
-    run_dir = workdir / f"run{n}-{rate:g}"
+    cfg = _swarm_file(workdir, n, formation, rate, h, bus, avoid)
+    run_dir = workdir / f"run{n}-{rate:g}{'' if avoid else '-noavoid'}"
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
                    realtime=realtime)
     sampler = _Sampler(RunLayout(run_dir).run_json)
@@ -257,7 +285,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     achieved = ticks / n / span if span > 0 else float("nan")
     degrees = sum(len(a.neighbours) for a in plan.design.agents)
     agents = [k for k in sampler.cpu if k.startswith("agent-")]
-    err = float("nan")
+    err = min_sep = float("nan")
     try:
         from swarmctl.formation.shape import shape_error
 
@@ -265,6 +293,10 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
                                  ("east", "north", "up"), ("v_east", "v_north", "v_up"))
         k = min(np.searchsorted(tr.times, t_b), len(tr.times) - 1)
         err = shape_error(np.asarray(plan.design.reference), tr.positions[k, :, :2])
+        from sim.separation import min_separation
+
+        steady = np.flatnonzero((tr.times >= t_a) & (tr.times <= t_b))
+        min_sep = min(min_separation(tr.positions[j])[0] for j in steady[::5])
     except Exception:
         pass
     p50, p99 = _percentiles(lat_a * 1e3)
@@ -290,9 +322,11 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
         "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),
         "cpu_gcs_pct": round(mean(sampler.cpu.get("gcs", [])), 1),
+        "cpu_router_pct": round(mean(sampler.cpu.get("router", [])), 1),
         "states_per_s": round(n * achieved, 0),
         "delivered_per_s": round(degrees * achieved, 0),
         "shape_error": err, "run_dir": str(run_dir),
+        "avoid": avoid, **avoidance_costs(csvs, t_a, t_b), "min_separation": min_sep,
     }
 
 
@@ -306,7 +340,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'e2e p50/p99 ms':>15} "
           f"{'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'states/s':>8} "
-          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5}  sched",
+          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5}  sched  "
+          "avoid near pub/rx per agent/s, filt%, min sep",
           flush=True)
     from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
@@ -320,8 +355,12 @@ def run(args: argparse.Namespace) -> int:
               f"({design.stress.route} route, margin {design.stress.margin:.3g}, "
               f"lambda_max {design.stress.lambda_max:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
-        for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate]):
-            res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime)
+        avoids = {"on": [True], "off": [False], "both": [False, True]}[args.avoid]
+        runs = [(r, a) for r in ([rate, args.rate] if n >= 100 and rate != args.rate else [rate])
+                for a in avoids]
+        for r, avoid in runs:
+            res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime,
+                            avoid)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
@@ -331,7 +370,11 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['cpu_gcs_pct']:>5} {res['states_per_s']:>8} {res['delivered_per_s']:>8} "
                   f"{res['startup_alive_s']!s:>6} {res['startup_airborne_s']!s:>6} "
                   f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5}  "
-                  f"{res['scheduling']}  exit {res['exit']}", flush=True)
+                  f"{res['scheduling']}  "
+                  f"avoid {'on ' if avoid else 'off'} router {res['cpu_router_pct']}% "
+                  f"{res['near_pub_per_s']}/"
+                  f"{res['near_rx_per_s']}, {res['filtered_pct']}%, "
+                  f"{res['min_separation']:.2f} m  exit {res['exit']}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
     if not args.keep:

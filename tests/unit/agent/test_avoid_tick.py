@@ -23,7 +23,7 @@ def controller(lead: float = 0.0, report_after: float = 3.0, avoid: bool = True,
     """Agent 1 with neighbours 2 and 3 (weights 1): the law pulls it towards them."""
     row = AgentRow(1, 1.0, (2, 3), (1.0, 1.0), tuple((0.0, 0.0) for _ in range(6)))
     av = Avoid(Barrier(D, GAMMA, VMAX), lead=lead, report_after=report_after,
-               fast_within=8.0) if avoid else None
+               near_period=0.5) if avoid else None
     return Controller(row, h, 2, P, 0.5, Limits(max_speed=VMAX, altitude=5.0), avoid=av, **kw)
 
 
@@ -73,7 +73,12 @@ def test_other_sensed_vehicles_count_and_grounded_ones_do_not() -> None:
     d = tick(ctl, AHEAD, nearby=[ahead])
     assert free.v[:2] == pytest.approx((VMAX, 0.0)) and d.avoided
     assert d.v[0] == pytest.approx(budget(1.2), rel=1e-6) and d.nearest == pytest.approx(1.2)
-    assert ctl.near_urgent  # a non-neighbour within fast_within: proximity states every tick
+    # a non-neighbour within the relevant distance: own proximity states every tick; farther,
+    # as rarely as the two could close to it, at most every near_period
+    assert ctl.near_gap == pytest.approx(1.2) and ctl.avoid.publish_period(ctl.near_gap) == 0
+    rel = ctl.avoid.barrier.relevant_distance()
+    assert ctl.avoid.publish_period(rel + 0.6) == pytest.approx(0.1 - 0.02)
+    assert ctl.avoid.publish_period(50.0) == 0.5
     landed = state(7, (1.2, 0.0, 0.0), flags=0)  # on the ground: not an obstacle
     d = tick(controller(h=5.0), AHEAD, nearby=[landed])
     assert d.v == free.v and not d.avoided
@@ -120,6 +125,8 @@ def test_a_long_stop_is_reported_once_and_its_end_too() -> None:
 
 def test_the_loop_feeds_the_proximity_store_and_records_the_filter(tmp_path) -> None:
     class Store:
+        published, received = 4, 7
+
         def __init__(self) -> None:
             self.seen = []
 
@@ -137,6 +144,7 @@ def test_the_loop_feeds_the_proximity_store_and_records_the_filter(tmp_path) -> 
     assert float(table[0]["vx_cmd"]) < 0  # pushed west, away from vehicle 9 (0.9 m east)
     assert float(table[0]["nearest"]) == pytest.approx(0.9, abs=1e-3)
     assert ctl.avoid_ticks == sum(int(r["avoid"]) for r in table) >= 1
+    assert (table[-1]["near_pub"], table[-1]["near_rx"]) == ("4", "7")
 
 
 def test_sliding_past_a_vehicle_keeps_the_current_separation_too() -> None:

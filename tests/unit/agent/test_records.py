@@ -10,7 +10,8 @@ from swarmctl.agent.records import CSV_FIXED, TickLog
 
 def _row(k: int, ages) -> tuple:
     return (k * 0.05, k, (1.0, 2.0, 3.0), (0.1, -0.2, 0.0), 4, k % 2 == 1, False, True,
-            0.0012, 0.0003, 0.0004, 0.0016, ages, k == 2, False, 1.5 if k == 2 else math.inf)
+            0.0012, 0.0003, 0.0004, 0.0016, ages, k == 2, False, 1.5 if k == 2 else math.inf,
+            k, 3 * k)
 
 
 def _read(path):
@@ -37,3 +38,4 @@ def test_rows_reach_the_file_at_flush_and_close_with_every_column(tmp_path) -> N
     assert float(rows[1]["sent"]) == 0.0016 and rows[1]["t"] == "0.100"
     assert (rows[0]["avoid"], rows[1]["avoid"], rows[1]["avoid_infeasible"]) == ("0", "1", "0")
     assert rows[0]["nearest"] == "" and float(rows[1]["nearest"]) == 1.5  # "": none sensed
+    assert (rows[1]["near_pub"], rows[1]["near_rx"]) == ("2", "6")
