@@ -25,7 +25,7 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,7 @@ from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
-from swarmctl.modes import FORM, ModeBook, ModeError, flown_h
+from swarmctl.modes import FORM, POSE, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
 from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
@@ -159,12 +159,15 @@ def compute_design(formation_path: Path) -> Design:
     return design_formation(formation).document
 
 
-def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
+def check_mission(mission: Mission, book: ModeBook, source: str, scale: float = 1.0) -> None:
     """Refuse a mission whose modes or parameters the GCS could not fly, before any take-off."""
     for i, phase in enumerate(mission.phases):
         if phase.action != "mode":
             continue
         try:
+            if phase.mode == POSE:  # a closed loop of the GCS: only its target can be checked
+                book.check_pose(phase.param_dict, scale)
+                continue
             book.resolve(phase.mode, phase.param_dict, phase.kappa)
         except ModeError as exc:
             raise LaunchError(f"{source}: phases[{i}] ({phase.name}): {exc}") from None
@@ -175,7 +178,7 @@ def check_control_period(config: SwarmConfig, mission: Mission, book: ModeBook) 
     field `form` (flown from take-off) and every mode of the mission, at the flown h."""
     fields = {FORM: book.resolve(FORM)}
     for phase in mission.phases:
-        if phase.action == "mode":
+        if phase.action == "mode" and phase.mode != POSE:  # pose checks each field it sends
             f = book.resolve(phase.mode, phase.param_dict, phase.kappa)
             label = phase.mode if fields.get(phase.mode, f) == f else \
                 f"{phase.mode} (phase {phase.name})"
@@ -253,10 +256,13 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: Design | None = None,
             runs_base: str | Path = "runs", realtime: str = "auto",
-            insecure: bool = False) -> RunPlan:
+            insecure: bool = False, avoid: bool | None = None) -> RunPlan:
     """``insecure``: no authentication nor access control on the bus (`--insecure`), as the
-    config's ``security: {enabled: false}``."""
+    config's ``security: {enabled: false}``; ``avoid``: overrides the config's safety.avoid
+    (`--no-avoid`)."""
     config = load_swarm(config_path)
+    if avoid is not None:
+        config = replace(config, safety=replace(config.safety, avoid=avoid))
     why_insecure = ("--insecure" if insecure else "" if config.security.enabled
                     else f"{config.source}: security.enabled: false")
     if not why_insecure:
@@ -273,7 +279,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     else:
         msource = str(mpath)
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
-    check_mission(mission, book, msource)
+    check_mission(mission, book, msource, config.scale)
     check_control_period(config, mission, book)
     n = design.n
     sc = config.vehicles.scatter
@@ -294,7 +300,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
 
 def agent_settings(plan: RunPlan, i: int):
     """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
-    from swarmctl.agent.settings import AgentSettings, Geofence, Origin
+    from swarmctl.agent.settings import AgentSettings, Avoidance, Geofence, Origin
     from swarmctl.bus.config import BusConfig
     from swarmctl.link.config import VehicleConfig
 
@@ -311,6 +317,13 @@ def agent_settings(plan: RunPlan, i: int):
     # the vehicle's own port: the only sender its link accepts (docs/security.md)
     peer = f"127.0.0.1:{plan.vehicle_ports[i - 1]}" if plan.vehicle_ports else None
     key = str(plan.vehicle_key(i)) if plan.secure and VEHICLE_SIGNING else None
+    sf = cfg.safety
+    avoidance = Avoidance(
+        on=sf.avoid, d_safe=sf.distance, gamma=sf.gamma, lead=v.tau,
+        sensing_radius=sf.sensing_radius, near_period=sf.near_period,
+        # the mesh links only graph neighbours: other nearby vehicles' states come through a
+        # client session of the router (a client agent's own session is one already)
+        bus=BusConfig(mode="client", connect=(plan.hub,)) if cfg.bus.mode == "peer" else None)
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
@@ -319,7 +332,7 @@ def agent_settings(plan: RunPlan, i: int):
                               command_timeout=3.0 + 0.05 * plan.n, peer=peer, signing_key=key),
         bus=bus,
         stale_after=c.stale_after, max_speed=v.speed_limit,
-        altitude=v.altitude + v.altitude_step * (i - 1),
+        altitude=takeoff_altitude(plan, i),
         geofence=Geofence(radius=v.geofence_radius),
         origin=Origin(v.origin.lat, v.origin.lon, v.origin.alt),
         shared_origin=v.shared_origin, run_dir=str(plan.layout.agents),
@@ -332,7 +345,20 @@ def agent_settings(plan: RunPlan, i: int):
         gcs_lost_after=cfg.failsafe.gcs_lost_after, gcs_land_after=cfg.failsafe.gcs_land_after,
         reacquire_speed=cfg.failsafe.reacquire_speed,
         credentials=str(plan.credential(agent_identity(i))) if plan.secure else None,
+        avoidance=avoidance,
     )
+
+
+def takeoff_altitude(plan: RunPlan, i: int) -> float:
+    """Agent i's take-off altitude (formation/takeoff.py): 2D one layer (+ altitude_step per
+    id); 3D its altitude in the image scale x p* centred at vehicles.altitude, plus a fixed
+    per-agent jitter, so the start is full-dimensional (a flat start stays flat)."""
+    from swarmctl.formation.takeoff import takeoff_altitudes
+
+    v = plan.config.vehicles
+    z = takeoff_altitudes(np.asarray(plan.design.reference, dtype=float), altitude=v.altitude,
+                          scale=plan.config.scale, step=v.altitude_step)
+    return float(z[i - 1])
 
 
 def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
@@ -478,6 +504,9 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
         "speed_limit": plan.config.vehicles.speed_limit,
         "security": security_record(plan),
+        "safety": {"avoid": plan.config.safety.avoid, "d_safe": plan.config.safety.distance,
+                   "vehicle_radius": plan.config.safety.vehicle_radius,
+                   "min_scale": plan.config.min_scale},
         **extra,
     })
     lay.run_json.write_text(json.dumps(old, indent=1) + "\n")

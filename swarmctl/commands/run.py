@@ -23,6 +23,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="no authentication nor access control on the bus: anyone who "
                              "reaches it commands the swarm (as `security: {enabled: false}`; "
                              "docs/security.md)")
+    parser.add_argument("--no-avoid", dest="avoid", action="store_false", default=None,
+                        help="fly without collision avoidance (the config's safety.avoid), "
+                             "e.g. to compare")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -34,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
                    duration=args.duration, run_dir=args.run_dir, realtime=args.realtime,
-                   insecure=args.insecure)
+                   insecure=args.insecure, avoid=args.avoid)
     code = Launch(plan, quiet=args.quiet).run()
     if not args.no_plots:
         from swarmctl.runplots import report
