@@ -107,8 +107,9 @@ def test_agents_land_on_their_own_without_a_ground_station(tmp_path):
         assert "no ground station heard for" in log and "failsafe: no ground station" in log
     info = json.loads(RunLayout(run_dir).run_json.read_text())
     assert code == 1 and info["outcome"] == "aborted", info  # truthful: not "completed"
-    # the GCS, back, sees agents that landed on their own (or whose processes ended after it)
-    assert {e["agent"] for e in read_events(run_dir, "lost")} == set(range(1, 9))
+    # the GCS, back, sees agents that landed on their own (or whose processes had ended): the
+    # first it sees aborts the mission; the others may already be down when it looks again
+    assert read_events(run_dir, "lost")
 
 
 def _control(run_dir, line: str) -> dict:
