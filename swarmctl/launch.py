@@ -7,6 +7,12 @@ settings file per agent with only its row, the emulator config). `Launch.run` th
 processes (each its own process group, logs in <run>/logs/), waits for readiness with progress,
 supervises (a crashed process is reported and the swarm is put on hold), and on Ctrl-C/SIGTERM or
 at the end of the duration lands the swarm and stops everything, in waves, with no orphans.
+
+Security (docs/security.md), on unless the config's `security: {enabled: false}` or `--insecure`:
+`prepare` writes the run's secrets in <run>/security/ before anything starts (a Zenoh credential
+per identity: router, gcs, agent-<i>, operator; a signing key per vehicle) and gives each process
+its own; every session authenticates and the router and the agents enforce the access policy.
+Each agent's vehicle link is locked to its vehicle's own port (`vehicle.peer`) in every run.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +35,19 @@ from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
-from swarmctl.modes import FORM, ModeBook, ModeError, flown_h
+from swarmctl.modes import FORM, POSE, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
 from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
+# MAVLink 2 signing of the agent-vehicle links. A secured run always writes one key per vehicle
+# (<run>/security/mavlink/vehicle-<i>.key); the launcher hands them to the agents
+# (`vehicle.signing_key`) and to the emulator (`signing_key` of each vehicle in sim.json) only
+# with this switch on, which needs an emulator that verifies and signs: a signing agent drops
+# every unsigned frame of its vehicle, so against an emulator that does not sign it would never
+# see its telemetry. Off until the emulator side of signing (sim/signing.py) is wired in.
+VEHICLE_SIGNING = False
 
 
 AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
@@ -146,12 +159,15 @@ def compute_design(formation_path: Path) -> Design:
     return design_formation(formation).document
 
 
-def check_mission(mission: Mission, book: ModeBook, source: str) -> None:
+def check_mission(mission: Mission, book: ModeBook, source: str, scale: float = 1.0) -> None:
     """Refuse a mission whose modes or parameters the GCS could not fly, before any take-off."""
     for i, phase in enumerate(mission.phases):
         if phase.action != "mode":
             continue
         try:
+            if phase.mode == POSE:  # a closed loop of the GCS: only its target can be checked
+                book.check_pose(phase.param_dict, scale)
+                continue
             book.resolve(phase.mode, phase.param_dict, phase.kappa)
         except ModeError as exc:
             raise LaunchError(f"{source}: phases[{i}] ({phase.name}): {exc}") from None
@@ -162,7 +178,7 @@ def check_control_period(config: SwarmConfig, mission: Mission, book: ModeBook) 
     field `form` (flown from take-off) and every mode of the mission, at the flown h."""
     fields = {FORM: book.resolve(FORM)}
     for phase in mission.phases:
-        if phase.action == "mode":
+        if phase.action == "mode" and phase.mode != POSE:  # pose checks each field it sends
             f = book.resolve(phase.mode, phase.param_dict, phase.kappa)
             label = phase.mode if fields.get(phase.mode, f) == f else \
                 f"{phase.mode} (phase {phase.name})"
@@ -184,6 +200,8 @@ class RunPlan:
     duration: float | None
     bus_ports: tuple[int, ...] = ()  # peer mode: agent i's Zenoh session listens on bus_ports[i-1]
     realtime: int = 0  # agents' SCHED_RR priority in flight (the emulator's is one above); 0 = off
+    vehicle_ports: tuple[int, ...] = ()  # vehicle i sends from (binds) vehicle_ports[i-1]
+    insecure: str = ""  # why the bus runs without security ("" = secured, the default)
 
     @property
     def n(self) -> int:
@@ -199,12 +217,56 @@ class RunPlan:
         bus = self.config.bus
         return bus.connect if bus.mode == "client" and bus.connect else (self.hub,)
 
+    @property
+    def secure(self) -> bool:
+        return not self.insecure
+
+    @property
+    def security_dir(self) -> Path:
+        return self.run_dir / "security"
+
+    def credential(self, identity: str) -> Path:
+        """The Zenoh credential file of ``identity`` (bus/credentials.py writes it there)."""
+        return (self.security_dir / "zenoh" / f"{identity}.json").resolve()
+
+    def vehicle_key(self, i: int) -> Path:
+        """Vehicle i's MAVLink signing key file (link/signing.py writes it there)."""
+        return (self.security_dir / "mavlink" / f"vehicle-{i}.key").resolve()
+
+
+def check_secure_bus(config: SwarmConfig) -> None:
+    """Refuse a bus the launcher cannot secure: it gives its per-run credentials to the router
+    it starts, never to an external one, and secures one host with user/password (TLS across
+    hosts is set up by hand, docs/security.md)."""
+    off = "or run it without security (`security: {enabled: false}` or --insecure)"
+    if config.bus.connect:
+        raise LaunchError(
+            f"{config.source}: bus.connect: {list(config.bus.connect)}: `swarmctl run` creates "
+            "each run's credentials for the router it starts, and an external router cannot "
+            "check them; fix: remove bus.connect, or secure that router yourself "
+            f"(docs/security.md) {off}")
+    if config.bus.hub and not config.bus.hub.startswith("tcp/"):
+        raise LaunchError(
+            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures a one-host "
+            "swarm on tcp/ endpoints with per-run user/password; fix: give a tcp/ hub; for TLS "
+            f"across hosts start the processes by hand (docs/security.md) {off}")
+
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: Design | None = None,
-            runs_base: str | Path = "runs", realtime: str = "auto") -> RunPlan:
+            runs_base: str | Path = "runs", realtime: str = "auto",
+            insecure: bool = False, avoid: bool | None = None) -> RunPlan:
+    """``insecure``: no authentication nor access control on the bus (`--insecure`), as the
+    config's ``security: {enabled: false}``; ``avoid``: overrides the config's safety.avoid
+    (`--no-avoid`)."""
     config = load_swarm(config_path)
+    if avoid is not None:
+        config = replace(config, safety=replace(config.safety, avoid=avoid))
+    why_insecure = ("--insecure" if insecure else "" if config.security.enabled
+                    else f"{config.source}: security.enabled: false")
+    if not why_insecure:
+        check_secure_bus(config)
     mpath = Path(mission_path) if mission_path else config.mission
     # every file is checked before the design (which takes long for a big swarm) and before
     # anything is written
@@ -217,7 +279,7 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     else:
         msource = str(mpath)
     book = ModeBook(design, config.kappa, h=flown_h(config, design))
-    check_mission(mission, book, msource)
+    check_mission(mission, book, msource, config.scale)
     check_control_period(config, mission, book)
     n = design.n
     sc = config.vehicles.scatter
@@ -228,15 +290,17 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     root.mkdir(parents=True, exist_ok=True)
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
-    plan = RunPlan(config, mission, design, root, hub, homes, tuple(free_udp_ports(n)), duration,
-                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz))
+    udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
+    plan = RunPlan(config, mission, design, root, hub, homes, tuple(udp[:n]), duration,
+                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz),
+                   tuple(udp[n:]), why_insecure)
     write_run_dir(plan, config_path, mpath if mode is None else None)
     return plan
 
 
 def agent_settings(plan: RunPlan, i: int):
     """Agent i's settings: its own design row, a few scalars and the endpoints (docs/agent.md)."""
-    from swarmctl.agent.settings import AgentSettings, Geofence, Origin
+    from swarmctl.agent.settings import AgentSettings, Avoidance, Geofence, Origin
     from swarmctl.bus.config import BusConfig
     from swarmctl.link.config import VehicleConfig
 
@@ -248,15 +312,27 @@ def agent_settings(plan: RunPlan, i: int):
         bus = neighbour_mesh(plan, i, row.neighbours)
     else:
         bus = BusConfig(mode=cfg.bus.mode, connect=tuple(cfg.bus.connect or (plan.hub,)))
+    from swarmctl.bus.policy import agent_identity
+
+    # the vehicle's own port: the only sender its link accepts (docs/security.md)
+    peer = f"127.0.0.1:{plan.vehicle_ports[i - 1]}" if plan.vehicle_ports else None
+    key = str(plan.vehicle_key(i)) if plan.secure and VEHICLE_SIGNING else None
+    sf = cfg.safety
+    avoidance = Avoidance(
+        on=sf.avoid, d_safe=sf.distance, gamma=sf.gamma, lead=v.tau,
+        sensing_radius=sf.sensing_radius, near_period=sf.near_period,
+        # the mesh links only graph neighbours: other nearby vehicles' states come through a
+        # client session of the router (a client agent's own session is one already)
+        bus=BusConfig(mode="client", connect=(plan.hub,)) if cfg.bus.mode == "peer" else None)
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
         vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
                               sysid=i, heartbeat_timeout=10.0 + 0.2 * plan.n,
-                              command_timeout=3.0 + 0.05 * plan.n),
+                              command_timeout=3.0 + 0.05 * plan.n, peer=peer, signing_key=key),
         bus=bus,
         stale_after=c.stale_after, max_speed=v.speed_limit,
-        altitude=v.altitude + v.altitude_step * (i - 1),
+        altitude=takeoff_altitude(plan, i),
         geofence=Geofence(radius=v.geofence_radius),
         origin=Origin(v.origin.lat, v.origin.lon, v.origin.alt),
         shared_origin=v.shared_origin, run_dir=str(plan.layout.agents),
@@ -268,7 +344,21 @@ def agent_settings(plan: RunPlan, i: int):
         nice=agent_nice(plan.n), realtime=0,
         gcs_lost_after=cfg.failsafe.gcs_lost_after, gcs_land_after=cfg.failsafe.gcs_land_after,
         reacquire_speed=cfg.failsafe.reacquire_speed,
+        credentials=str(plan.credential(agent_identity(i))) if plan.secure else None,
+        avoidance=avoidance,
     )
+
+
+def takeoff_altitude(plan: RunPlan, i: int) -> float:
+    """Agent i's take-off altitude (formation/takeoff.py): 2D one layer (+ altitude_step per
+    id); 3D its altitude in the image scale x p* centred at vehicles.altitude, plus a fixed
+    per-agent jitter, so the start is full-dimensional (a flat start stays flat)."""
+    from swarmctl.formation.takeoff import takeoff_altitudes
+
+    v = plan.config.vehicles
+    z = takeoff_altitudes(np.asarray(plan.design.reference, dtype=float), altitude=v.altitude,
+                          scale=plan.config.scale, step=v.altitude_step)
+    return float(z[i - 1])
 
 
 def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
@@ -340,6 +430,17 @@ def sim_config(plan: RunPlan) -> dict[str, Any]:
     from sim.config import to_dict
 
     v = plan.config.vehicles
+    vehicles = []
+    for i in range(plan.n):
+        entry: dict[str, Any] = {
+            "sysid": i + 1,
+            "home": {"east": float(plan.homes[i, 0]), "north": float(plan.homes[i, 1]), "up": 0.0},
+            "ports": {"client": plan.ports[i]}}
+        if plan.vehicle_ports:  # its own port, fixed: the agent's link accepts only that one
+            entry["ports"]["local"] = plan.vehicle_ports[i]
+        if plan.secure and VEHICLE_SIGNING:
+            entry["signing_key"] = str(plan.vehicle_key(i + 1))
+        vehicles.append(entry)
     # An agent that dies leaves its vehicle hovering: the vehicle lands on its own once its
     # agent's 1 Hz heartbeats (link/vehicle.py, sysid 255) stop. ArduPilot: the GCS failsafe,
     # LAND (5) after FS_GCS_TIMEOUT s, in every mode (FS_OPTIONS 0: also BRAKE and LOITER);
@@ -359,16 +460,43 @@ def sim_config(plan: RunPlan) -> dict[str, Any]:
         "flavour": v.flavour,
         "origin": {"lat": v.origin.lat, "lon": v.origin.lon, "alt": v.origin.alt},
         "gcs_port": 0, "local_base": 0, "gcs_local_base": 0,
-        "vehicles": [
-            {"sysid": i + 1,
-             "home": {"east": float(plan.homes[i, 0]), "north": float(plan.homes[i, 1]), "up": 0.0},
-             "ports": {"client": plan.ports[i]}}
-            for i in range(plan.n)
-        ],
+        "vehicles": vehicles,
         "faults": to_dict(v.faults),
         "params": failsafe,
         "separation": separation,
     }
+
+
+def write_security(plan: RunPlan) -> None:
+    """The run's secrets, before anything starts (docs/security.md): in <run>/security/ (0700),
+    a Zenoh credential per identity (its password, the run's Zenoh id, the dictionary of who
+    may link to it and its access control, generated from the policy for the run's topology)
+    and a MAVLink signing key per vehicle, each file 0600. A reused run directory gets new ones."""
+    from swarmctl.bus.credentials import create_run_credentials
+    from swarmctl.bus.policy import Policy, Topology
+    from swarmctl.link.signing import create_vehicle_keys
+    from swarmctl.private_files import private_dir
+
+    rows = plan.design.agents
+    policy = Policy.for_swarm(plan.config.name, [r.id for r in rows],
+                              {r.id: r.neighbours for r in rows})
+    topology = Topology.router_mesh(policy, mesh=plan.config.bus.mode == "peer")
+    private_dir(plan.security_dir)
+    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True)
+    create_vehicle_keys(plan.security_dir / "mavlink", [r.id for r in rows], overwrite=True)
+
+
+def security_record(plan: RunPlan) -> dict[str, Any]:
+    """What run.json says about the run's security (the tools find the operator's file here)."""
+    from swarmctl.bus.policy import GCS, OPERATOR
+
+    if not plan.secure:
+        return {"enabled": False, "why": plan.insecure,
+                "note": f"NO SECURITY: anyone who reaches {plan.endpoints[0]} commands the swarm",
+                "vehicle_signing": False, "vehicle_peer_lock": bool(plan.vehicle_ports)}
+    return {"enabled": True, "dir": str(plan.security_dir.resolve()),
+            "operator": str(plan.credential(OPERATOR)), "gcs": str(plan.credential(GCS)),
+            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports)}
 
 
 def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | None) -> None:
@@ -380,6 +508,8 @@ def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | N
         shutil.copyfile(mission_path, plan.run_dir / "mission.yaml")
     lay.design.write_text(json.dumps(plan.design.to_json(), indent=1) + "\n")
     lay.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
+    if plan.secure:
+        write_security(plan)
     for i in range(1, plan.n + 1):
         agent_settings(plan, i).write(lay.agent_settings(i))
     write_run_json(plan, {"state": "prepared"})
@@ -396,6 +526,10 @@ def write_run_json(plan: RunPlan, extra: dict[str, Any]) -> None:
         "control_period": 1.0 / plan.config.control.rate_hz,
         "stale_after": plan.config.control.stale_after, "duration": plan.duration,
         "speed_limit": plan.config.vehicles.speed_limit,
+        "security": security_record(plan),
+        "safety": {"avoid": plan.config.safety.avoid, "d_safe": plan.config.safety.distance,
+                   "vehicle_radius": plan.config.safety.vehicle_radius,
+                   "min_scale": plan.config.min_scale},
         **extra,
     })
     lay.run_json.write_text(json.dumps(old, indent=1) + "\n")
@@ -444,8 +578,13 @@ class Launch:
         return not (bus.mode == "client" and bus.connect)
 
     def router_args(self) -> list[str]:
-        return [PY, "-m", "swarmctl", "router", "--listen", self.plan.hub, "--swarm",
+        from swarmctl.bus.policy import ROUTER
+
+        args = [PY, "-m", "swarmctl", "router", "--listen", self.plan.hub, "--swarm",
                 self.plan.config.name, "--ready-file", str(self.plan.layout.router_ready)]
+        if self.plan.secure:
+            args += ["--credentials", str(self.plan.credential(ROUTER))]
+        return args
 
     def gcs_args(self) -> list[str]:
         lay = self.plan.layout
@@ -457,6 +596,10 @@ class Launch:
         args += ["--bus-mode", "client"]
         if self.own_router:
             args += ["--connect", self.plan.hub]
+        if self.plan.secure:
+            from swarmctl.bus.policy import GCS
+
+            args += ["--credentials", str(self.plan.credential(GCS))]
         if (self.plan.run_dir / "mission.yaml").is_file():
             args += ["--mission", str(self.plan.run_dir / "mission.yaml")]
         else:
@@ -508,6 +651,7 @@ class Launch:
         client: GcsClient | None = None
         try:
             self.say(f"run dir {self.plan.run_dir}")
+            self._say_security()
             self.say(f"starting emulator ({self.plan.n} vehicles)")
             self.sup.start("sim", self.sim_args())
             self._wait_file(self.plan.layout.sim_ready, "the emulator", self.ready_timeout)
@@ -524,7 +668,7 @@ class Launch:
             self.say("starting ground station")
             self.sup.start("gcs", self.gcs_args())
             self._wait_file(self.plan.layout.gcs_ready, "the ground station", self.ready_timeout)
-            client = GcsClient.open(self.plan.config.name, self.plan.endpoints)
+            client = self._open_client()
             self._start_agents(client)
             t_started = time.time()
             write_run_json(self.plan, {"state": "running", "started": t0,
@@ -551,6 +695,34 @@ class Launch:
             })
         self.say(f"run {outcome}: {self.stop_reason}")
         return 0 if outcome == "completed" and not self.crashes else 1
+
+    def _say_security(self) -> None:
+        """One line on the run's security; without it, a loud note (on stderr even when quiet)."""
+        rec = security_record(self.plan)
+        if not rec["enabled"]:
+            note = (f"launcher: WARNING: {rec['note']} (security off: {rec['why']}); "
+                    "see docs/security.md")
+            print(note, file=sys.stderr, flush=True)
+            return
+        self.say(f"security: bus authenticated, access policy at the router and the agents; "
+                 f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
+                 "locked to their vehicles" + ("; signed" if rec["vehicle_signing"] else
+                                               " (MAVLink signing off: the emulator does not "
+                                               "verify signatures yet)"))
+
+    def _open_client(self):
+        """The launcher's session: the operator's (status, requests to the GCS), and it holds
+        the GCS's credential for the direct LAND/HOLD when the GCS does not answer."""
+        from swarmctl.bus.policy import GCS, OPERATOR
+        from swarmctl.bus.security import SessionSecurity
+        from swarmctl.gcs_client import GcsClient
+
+        security = commander = None
+        if self.plan.secure:
+            security = SessionSecurity.load(OPERATOR, self.plan.credential(OPERATOR))
+            commander = SessionSecurity.load(GCS, self.plan.credential(GCS))
+        return GcsClient.open(self.plan.config.name, self.plan.endpoints, security=security,
+                              commander=commander)
 
     def _stop_all(self, outcome: str) -> str:
         """Stop every process (agents first: asked to stop, each lands its vehicle before it

@@ -29,6 +29,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
                         help="agents under real-time round-robin scheduling once airborne "
                              "(auto: from 50 agents, when the host allows it; docs/runtime.md)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="no authentication nor access control on the bus: anyone who "
+                             "reaches it commands the swarm (as `security: {enabled: false}`; "
+                             "docs/security.md)")
+    parser.add_argument("--no-avoid", dest="avoid", action="store_false", default=None,
+                        help="fly without collision avoidance (the config's safety.avoid), "
+                             "e.g. to compare")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
         raise SwarmctlError(f"--duration {args.duration:g} must be > 0 seconds")
     faults = parse_faults(args.fault) if args.fault else None
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
-                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime)
+                   duration=args.duration, run_dir=args.run_dir, realtime=args.realtime,
+                   insecure=args.insecure, avoid=args.avoid)
     if faults:
         plan = with_faults(plan, faults)
     code = Launch(plan, quiet=args.quiet).run()
