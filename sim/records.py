@@ -4,6 +4,8 @@ truth.csv     one row per vehicle at a fixed rate: true state in the common ENU 
 setpoints.csv every SET_POSITION_TARGET_* received, applied or with the reason it was ignored
               (for GLOBAL_INT ones, x, y, z are latitude, longitude in degrees and altitude)
 events.csv    arm/disarm, mode changes, takeoff/landing, failsafes, kills, parameter changes
+separation.csv with truth.csv's rows: the minimum separation of the airborne vehicles, its pair
+              and how many pairs are under the warning distance
 Rows are buffered and flushed every second and on exit (SIGTERM/SIGINT).
 """
 
@@ -24,18 +26,20 @@ SETPOINT_HEADER = ["time_unix", "time_s", "sysid", "type_mask", "frame", "x", "y
                    "vz", "yaw", "yaw_rate", "applied", "detail"]
 SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "yaw", "yaw_rate")
 EVENT_HEADER = ["time_unix", "time_s", "sysid", "event", "detail"]
+SEPARATION_HEADER = ["time_unix", "time_s", "min_distance", "sysid_a", "sysid_b", "near"]
+NAMES = ("truth", "setpoints", "events", "separation")
 
 
 class Records:
     def __init__(self, run_dir: Path, start_unix: float, start_mono: float) -> None:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
-            for stale in ("truth", "setpoints", "events"):
+            for stale in NAMES:
                 (run_dir / f"{stale}.csv").unlink(missing_ok=True)
             # big buffers: rows reach the disk only at flush(), every second, in whole lines,
             # so a reader polling the files never sees half a row
             self._files = {name: open(run_dir / f"{name}.csv", "w", newline="", buffering=BUFFER)
-                           for name in ("truth", "setpoints", "events")}
+                           for name in NAMES}
         except OSError as exc:
             raise SimError(f"cannot write the run directory {run_dir}: {exc.strerror}; "
                            "give a writable --run-dir") from None
@@ -43,6 +47,7 @@ class Records:
         self._writers["truth"].writerow(TRUTH_HEADER)
         self._writers["setpoints"].writerow(SETPOINT_HEADER)
         self._writers["events"].writerow(EVENT_HEADER)
+        self._writers["separation"].writerow(SEPARATION_HEADER)
         self.start_unix = start_unix
         self.start_mono = start_mono
         self.run_dir = run_dir
@@ -66,6 +71,13 @@ class Records:
             f"{unix},{rel},{ids[k]},{pos[k][0]},{pos[k][1]},{pos[k][2]},{vel[k][0]},{vel[k][1]},"
             f"{vel[k][2]},{yaw[k]},{armed[k]},{modes[k]},{landed[k]},{live[k]}\r\n"
             for k in range(len(ids))))
+
+    def separation(self, min_distance: float, pair: tuple[int, int] | None, near: int) -> None:
+        """One sample of the separation series (empty distance: fewer than two airborne)."""
+        unix, rel = self._stamp()
+        a, b = pair if pair is not None else ("", "")
+        dist = f"{min_distance:.3f}" if min_distance != float("inf") else ""
+        self._files["separation"].write(f"{unix},{rel},{dist},{a},{b},{near}\r\n")
 
     def setpoint(self, sysid: int, msg, applied: bool, detail: str) -> None:
         """Kept as numbers, formatted at flush(): one at a time, the formatting cost ~14 % of

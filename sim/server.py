@@ -128,6 +128,8 @@ class Emulator:
         self.monitor = SeparationMonitor(sep.warn_distance, sep.collision_distance)
         self.crashed = np.zeros(n, bool)
         self.sep_now = math.inf  # the last physics tick's minimum separation (airborne)
+        self.sep_pair: tuple[int, int] | None = None  # its pair (sysids)
+        self.sep_near = 0  # pairs under the warning distance
         self.sep_dt = 0.0
         self.draining: str | None = None  # why the emulator waits for the landings
         self.drain_request: str | None = None
@@ -381,7 +383,10 @@ class Emulator:
             sample = self.monitor.update(now - self.start_mono, f.pos[rows], ids=rows)
             if not self.monitor.exact_min and not math.isfinite(sample.min_distance):
                 sample = replace(sample, min_distance=self.sep_now)  # the last exact one
-            self.sep_now = sample.min_distance
+            elif sample.min_pair is not None:
+                self.sep_pair = (int(self.sysids[sample.min_pair[0]]),
+                                 int(self.sysids[sample.min_pair[1]]))
+            self.sep_now, self.sep_near = sample.min_distance, sample.near
             crash = self.cfg.separation.on_collision == "crash"
             for c in sample.contacts:
                 a, b = int(self.sysids[c.a]), int(self.sysids[c.b])
@@ -393,7 +398,7 @@ class Emulator:
             for e in sample.ended:
                 self._encounter_event(e)
         else:
-            self.sep_now = math.inf
+            self.sep_now, self.sep_pair, self.sep_near = math.inf, None, 0
         self.sep_dt = time.perf_counter() - t0
         self.prof["separation"] += self.sep_dt
 
@@ -477,6 +482,8 @@ class Emulator:
         modes = [v.mode.name for v in self.vehicles]
         self.records.truth(self.sysids, self.fleet, modes,
                            landed_state(self.fleet, np.arange(self.n)), self.alive)
+        self.records.separation(self.sep_now, self.sep_pair if math.isfinite(self.sep_now)
+                                else None, self.sep_near)
 
     def _telemetry(self, now: float) -> None:
         """Send what is due. Frames of one vehicle and link due on the same tick share one

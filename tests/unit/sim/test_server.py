@@ -50,8 +50,15 @@ def test_a_near_miss_is_one_event_with_the_pair_time_and_closest_distance(tmp_pa
     e = emulator(tmp_path, separation={"warn_distance": 2.0, "collision_distance": 0.5})
     airborne(e, [(0, 0, 5), (1.5, 0, 5), (50, 0, 5)])
     e.physics_tick(time.monotonic())
+    e._truth()  # the series sample goes with the truth rows
     e.fleet.pos[1] = (20, 0, 5)  # apart again: the pass ends
     e.physics_tick(time.monotonic())
+    e._truth()
+    e.records.flush()
+    with open(e.run_dir / "separation.csv", newline="") as f:
+        series = list(csv.DictReader(f))
+    assert [(r["min_distance"], r["sysid_a"], r["sysid_b"], r["near"]) for r in series] == [
+        ("1.500", "1", "2", "1"), ("20.000", "1", "2", "0")]
     [row] = [r for r in events(e) if r["event"] == "near_miss"]
     assert row["sysid"] == "1" and "with vehicle 2: closest 1.500 m" in row["detail"]
     e._write_separation()
