@@ -52,9 +52,10 @@ def test_the_mission_completes_over_lossy_links_and_every_vehicle_lands(tmp_path
     assert all(r["armed"] == "0" and r["landed_state"] == "1" for r in final.values()), final
     phases = [(e["phase"], e["t"]) for e in read_events(run_dir, "phase") if e.get("phase")]
     assert [p for p, _ in phases] == ["takeoff", "form", "consensus", "escort", "hold", "land"]
-    with open(run_dir / "events.csv", newline="") as f:
-        fired = [e for e in csv.DictReader(f) if e["event"] == "failsafe"
-                 and "FS_GCS_ENABLE" in e["detail"]]
+    with open(run_dir / "events.csv", newline="") as f:  # once an agent has landed and left,
+        fired = [e for e in csv.DictReader(f) if e["event"] == "failsafe"  # its vehicle's
+                 and "FS_GCS_ENABLE" in e["detail"]                         # failsafe finds
+                 and not e["detail"].endswith("disarmed, nothing to do")]   # nothing to do
     assert not fired, fired
     summary = separation_summary(run_dir)
     assert summary is not None and summary["collisions"] == 0
