@@ -19,7 +19,6 @@ import signal
 import sys
 import threading
 import time
-from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -38,22 +37,17 @@ from swarmctl.agent.records import (
 from swarmctl.agent.scheduling import RealtimeLevels, lower_priority
 from swarmctl.agent.settings import AgentError, AgentSettings
 from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Avoid, Controller
+from swarmctl.agent.uplink import Uplink
 from swarmctl.bus.codec import (
     AgentState,
     AgentStatus,
     Command,
-    DecodeError,
     Phase,
-    decode_command,
-    decode_mode,
     encode_state,
     encode_status,
 )
 from swarmctl.bus.keys import SwarmKeys
-from swarmctl.bus.neighbours import NeighbourStates
 from swarmctl.bus.presence import AgentPresence
-from swarmctl.bus.proximity import ProximityStore
-from swarmctl.bus.session import Bus, connect
 from swarmctl.errors import SwarmctlError
 from swarmctl.link.vehicle import Vehicle
 from swarmctl.threads import hangup_with_parent
@@ -88,9 +82,8 @@ class AgentRuntime:
             self.log("restart: this agent ran here before; its records are appended to")
         self.stop = threading.Event()
         self.phase = Phase.CONNECTING
-        self.mode_inbox: deque = deque()
-        self.cmd_inbox: deque = deque()
-        self.bus_drops = 0  # malformed mode/command payloads (neighbour drops are counted apart)
+        self.up = Uplink(s, self.log, self.flood)
+        self.proximity = self.up.proximity
         av = s.avoidance
         avoid = Avoid(av.barrier(s.max_speed), av.lead, av.report_after,
                       av.near_period) if av.on else None
@@ -99,16 +92,11 @@ class AgentRuntime:
                               else Command.HOLD, gcs_lost_after=s.gcs_lost_after,
                               gcs_land_after=s.gcs_land_after,
                               reacquire_speed=s.reacquire_speed, avoid=avoid)
-        # the vehicles around this one (collision avoidance), by spatial cell
-        self.proximity = ProximityStore(self.keys, s.id, av.radius(s.max_speed),
-                                        max_ahead=1.0) if av.on else None
         self._last_near = float("-inf")
         self.realtime = RealtimeLevels(round(1.0 / s.control_period), self.log, s.nice)
         self.loop: ControlLoop | None = None
         self.seq = self.status_seq = 0
         self.vehicle: Vehicle | None = None
-        self.bus: Bus | None = None
-        self.neighbours: NeighbourStates | None = None
         self._next_status = 0.0
         self._last_pose = float("-inf")
         self.startup: dict[str, float | None] = {}
@@ -142,11 +130,10 @@ class AgentRuntime:
 
     def _fly_mission(self, closing: contextlib.ExitStack) -> None:
         t0 = time.perf_counter()
-        self._open_bus(closing)
-        self._open_proximity(closing)
+        self.startup["session_open"] = self.up.open(closing)
         self._status()
         self._connect_vehicle(closing)
-        self._query_current_mode()
+        self.up.query_current_mode()
         self._drain_inboxes()
         self.startup["ready"] = time.perf_counter() - t0
         self._wait_neighbours()
@@ -202,109 +189,22 @@ class AgentRuntime:
                  f"{summary['overruns']} overruns, {summary['dropped']} dropped payloads")
 
     # ---------------------------------------------------------------- bus
-    def _open_bus(self, closing: contextlib.ExitStack) -> None:
-        t0 = time.perf_counter()
-        security = self._security()
-        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}", security=security)
-        closing.callback(bus.close)
-        self.startup["session_open"] = time.perf_counter() - t0
-        keys, i = self.keys, self.s.id
-        self.state_pub = bus.publisher(keys.state(i), express=True)
-        self.status_pub = bus.publisher(keys.status(i))
-        self.pose_pub = bus.publisher(keys.pose(i))
-        # polled rings: no Python thread wakes per neighbour sample (docs/bus.md)
-        self.neighbours = NeighbourStates(self.s.row.neighbours).subscribe(bus, keys, polled=True)
-        bus.subscribe(keys.mode, self._on_mode)
-        bus.subscribe(keys.cmd_all, self._on_command)
-        bus.subscribe(keys.agent_cmd(i), self._on_command)
-        bus.token(keys.alive_agent(i))
-        self.log(f"bus {self.s.bus.mode} open in {self.startup['session_open'] * 1e3:.1f} ms, "
-                 f"neighbours {list(self.s.row.neighbours)}, "
-                 + (f"authenticated as {security.identity}" if security else "NO authentication"))
-
-    def _security(self, second_session: bool = False):
-        """This agent's SessionSecurity (identity agent-<id>, docs/security.md), or None. A
-        second session of the same identity gets its own Zenoh id: a fixed id is this agent's
-        main session's, and Zenoh refuses a second session with it."""
-        if self.s.credentials is None:
-            return None
-        import dataclasses
-
-        from swarmctl.bus.policy import agent_identity
-        from swarmctl.bus.security import SessionSecurity
-
-        sec = SessionSecurity.load(agent_identity(self.s.id), self.s.credentials)
-        if second_session and sec.credentials is not None:
-            sec = dataclasses.replace(sec, credentials=dataclasses.replace(sec.credentials,
-                                                                           zid=None))
-        return sec
-
-    def _open_proximity(self, closing: contextlib.ExitStack) -> None:
-        """The proximity keys' session: the agent's own, or (peer mesh) a client of the
-        router: in the mesh an agent links only to its graph neighbours and the router does
-        not forward between peers, so states of other nearby vehicles come through a client
-        session (docs/flight-safety.md)."""
-        if self.proximity is None:
-            return
-        cfg = self.s.avoidance.bus
-        bus = self.bus
-        if cfg is not None:
-            bus = connect(cfg, what=f"agent {self.s.id} (proximity keys)",
-                          security=self._security(second_session=True))
-            closing.callback(bus.close)
-        self.proximity.attach(bus)
-        self.log(f"collision avoidance on: d_safe {self.s.avoidance.d_safe:g} m, sensing "
-                 f"radius {self.proximity.radius:.1f} m (cells of "
-                 f"{self.proximity.cell_size:.1f} m), "
-                 f"{'own session' if cfg is None else 'client session ' + str(list(cfg.connect))}")
-
-    def _on_mode(self, _key: str, payload: bytes) -> None:
-        try:
-            self.mode_inbox.append(decode_mode(payload))
-        except DecodeError as exc:
-            self.bus_drops += 1
-            self.flood("bad mode", f"dropped a malformed mode payload: {exc}")
-
-    def _on_command(self, _key: str, payload: bytes) -> None:
-        try:
-            self.cmd_inbox.append(decode_command(payload))
-        except DecodeError as exc:
-            self.bus_drops += 1
-            self.flood("bad command", f"dropped a malformed command payload: {exc}")
-
-    def _query_current_mode(self) -> None:
-        try:
-            replies = self.bus.query(self.keys.mode, timeout=self.s.mode_query_timeout)
-        except Exception as exc:  # no GCS yet is normal (the swarm may start before it)
-            self.log(f"no current mode available ({exc!r}); starting with "
-                     f"{self.s.initial_command!r}")
-            return
-        for payload in replies:
-            try:
-                mode = decode_mode(payload)
-            except DecodeError as exc:
-                self.bus_drops += 1
-                self.log(f"dropped a malformed current-mode reply: {exc}")
-                continue
-            self.mode_inbox.append(mode)
-            self.log(f"current mode from the GCS: {mode.name!r} seq {mode.seq}")
-
     def _drain_inboxes(self) -> None:
         now = time.time()
-        while self.mode_inbox:
-            said = self.ctl.offer_mode(self.mode_inbox.popleft(), now)
+        while self.up.mode_inbox:
+            said = self.ctl.offer_mode(self.up.mode_inbox.popleft(), now)
             if said and said.startswith("dropped"):
                 self.flood("dropped mode", said)
             elif said:
                 self.log(said)
-        while self.cmd_inbox:
-            said = self.ctl.offer_command(self.cmd_inbox.popleft())
+        while self.up.cmd_inbox:
+            said = self.ctl.offer_command(self.up.cmd_inbox.popleft())
             if said:
                 self.log(said)
 
     def _wait_neighbours(self) -> None:
         self.phase = Phase.WAITING_NEIGHBOURS
-        presence = AgentPresence(self.bus, self.keys)
+        presence = AgentPresence(self.up.bus, self.keys)
         try:
             start = time.monotonic()
             deadline = start + self.s.neighbour_wait
@@ -344,18 +244,18 @@ class AgentRuntime:
             t = v.position_time
         self.seq += 1
         payload = encode_state(AgentState(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags))
-        self.state_pub.put(payload)
         if pose is None:
             pose = t - self._last_pose >= self.s.pose_period
         if pose:
             self._last_pose = t
-            self.pose_pub.put(payload)
-        near, ctl = self.proximity, self.ctl
+        ctl = self.ctl
         # as often as the nearest non-neighbour needs it (tick-aligned: half a period early)
-        if near is not None and ctl.flags & AIRBORNE and t - self._last_near >= (
-                ctl.avoid.publish_period(ctl.near_gap) - 0.5 * self.s.control_period):
+        near = self.proximity is not None and bool(ctl.flags & AIRBORNE) and (
+            t - self._last_near >= ctl.avoid.publish_period(ctl.near_gap)
+            - 0.5 * self.s.control_period)
+        if near:
             self._last_near = t
-            near.publish(payload, p)
+        self.up.publish_state(payload, p, pose, near)
 
     # ---------------------------------------------------------------- status
     def _maybe_status(self) -> bool:
@@ -366,7 +266,7 @@ class AgentRuntime:
 
     def _status(self) -> None:
         self._next_status = time.monotonic() + self.s.status_period
-        if self.bus is None:
+        if self.up.bus is None:
             return
         ctl, stats = self.ctl, self._stats()
         self.status_seq += 1
@@ -381,7 +281,7 @@ class AgentRuntime:
             "; ".join(status_notes(ctl, self.phase, self.vehicle, self.s.stale_after)),
             ctl.avoid_ticks, ctl.nearest)
         stats.latency_window = 0.0
-        self.status_pub.put(encode_status(status))
+        self.up.publish_status(encode_status(status))
 
     def _stats(self) -> LoopStats:
         return self.loop.stats if self.loop is not None else LoopStats()
@@ -393,9 +293,7 @@ class AgentRuntime:
         return "landed" if v.on_ground() else "airborne"
 
     def dropped(self) -> int:
-        drops = self.bus_drops + self.ctl.foreign_modes + self.ctl.implausible_modes
-        drops += self.proximity.drops.total if self.proximity else 0
-        return drops + (self.neighbours.drops.total if self.neighbours else 0)
+        return self.up.dropped() + self.ctl.foreign_modes + self.ctl.implausible_modes
 
     # ---------------------------------------------------------------- vehicle
     def _connect_vehicle(self, closing: contextlib.ExitStack) -> None:
@@ -420,7 +318,7 @@ class AgentRuntime:
                  f"{self.ctl.schedule.active.name!r}")
         self.loop = ControlLoop(
             controller=self.ctl, clock=SystemClock(), vehicle=self.vehicle,
-            neighbours=self.neighbours, publish=self._publish_state,
+            neighbours=self.up.neighbours, publish=self._publish_state,
             drain=self._drain_inboxes, status=self._maybe_status, stopped=self.stop.is_set,
             log=self.log, records=records, realtime=self.realtime,
             pose_every=max(1, round(s.pose_period / s.control_period)),
@@ -438,7 +336,7 @@ class AgentRuntime:
 
     # ---------------------------------------------------------------- summary
     def summary(self) -> dict[str, Any]:
-        stats, ctl = self._stats(), self.ctl
+        stats, ctl, nb = self._stats(), self.ctl, self.up.neighbours
         lat, late = stats.latencies, stats.lateness
         return {
             "id": self.s.id,
@@ -449,8 +347,8 @@ class AgentRuntime:
             "fence_clips": ctl.fence_clips,
             "stale_ticks": ctl.stale_ticks,
             "dropped": self.dropped(),
-            "drop_reasons": dict(self.neighbours.drops.reasons) if self.neighbours else {},
-            "neighbour_states_missed": self.neighbours.missed if self.neighbours else 0,
+            "drop_reasons": dict(nb.drops.reasons) if nb else {},
+            "neighbour_states_missed": nb.missed if nb else 0,
             "latency_p50": percentile(lat, 0.5),
             "latency_p99": percentile(lat, 0.99),
             "latency_max": max(lat) if lat else None,

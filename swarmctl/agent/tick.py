@@ -302,50 +302,11 @@ class Controller:
         """The filtered formation command (module docstring), its flags; counts, reports."""
         av = self.avoid
         assert av is not None
-        m, now, lead, cap = self.dimension, inp.now, av.lead, self.stale_after
-        own_age = min(cap, max(0.0, now - inp.own_time))
-        ov = inp.own_velocity
-        ox, oy, oz = (own[0] + own_age * ov[0], own[1] + own_age * ov[1],
-                      own[2] + own_age * ov[2])  # where the vehicle is now
-        me = (ox + lead * ov[0], oy + lead * ov[1], oz + lead * ov[2])
-        points: list[tuple[float, float, float]] = []
-        ids: list[int] = []
-        shares: list[float] = []
-        all_half = True
-        near2 = far2 = math.inf  # nearest vehicle; nearest non-neighbour's lead point
-        nb = self._neighbour_ids
-        sensed = [sl[0] for sl in inp.neighbours if sl is not None]
-        sensed += [st for st in inp.nearby if st.id not in nb and st.id != self.row.id]
-        for st in sensed:
-            if not st.flags & AIRBORNE:
-                continue  # on the ground (before take-off, landed): nothing to keep away from
-            age = now - st.t
-            age = cap if age > cap else 0.0 if age < 0.0 else age
-            p, v = st.position, st.velocity
-            qx, qy, qz = p[0] + age * v[0], p[1] + age * v[1], p[2] + age * v[2]
-            lx, ly, lz = qx + lead * v[0], qy + lead * v[1], qz + lead * v[2]
-            # separations now (q) and of the lead points (l): the filter keeps the smaller
-            ax, ay, az = ox - qx, oy - qy, oz - qz
-            bx, by, bz = me[0] - lx, me[1] - ly, me[2] - lz
-            d2 = ax * ax + ay * ay + (az * az if m == 3 else 0.0)
-            l2 = bx * bx + by * by + (bz * bz if m == 3 else 0.0)
-            if d2 < near2:
-                near2 = d2
-            if st.id not in nb and l2 < far2:
-                far2 = l2
-            if d2 < l2:  # the other as the filter sees it, from the own lead point
-                points.append((me[0] - ax, me[1] - ay, me[2] - az))
-            else:
-                points.append((lx, ly, lz))
-            ids.append(st.id)
-            share = 0.5 if st.flags & AVOID_ON and now - st.t <= cap else 1.0
-            all_half = all_half and share == 0.5
-            shares.append(share)
-        self.nearest = math.sqrt(near2)
-        self.near_gap = math.sqrt(far2)
+        me, points, ids, shares = self._sense(inp, own)
         av.at_speed(limits.max_speed)
-        extra = fence_constraints(own, m, self.period, limits.fence_min, limits.fence_max,
-                                  limits.fence_radius) if points else ()
+        extra = fence_constraints(own, self.dimension, self.period, limits.fence_min,
+                                  limits.fence_max, limits.fence_radius) if points else ()
+        all_half = all(share == 0.5 for share in shares)
         step = av.filter.step(inp.t, me, u, points, None if all_half else shares, extra)
         res = step.out
         avoided = res.intervened or res.infeasible
@@ -366,6 +327,52 @@ class Controller:
             self._stall_reported = False
             events.append(f"tick {inp.k}: collision avoidance no longer holds this agent")
         return res.v, avoided, res.infeasible
+
+    def _sense(self, inp: TickInput, own: Position) -> tuple[
+            tuple[float, float, float], list[tuple[float, float, float]], list[int],
+            list[float]]:
+        """The own lead point, and for each airborne vehicle sensed (neighbours and nearby
+        others) the point the filter keeps away from, its id and its share of the avoidance
+        (0.5 when it avoids too: reciprocal). Sets ``nearest`` and ``near_gap``."""
+        av = self.avoid
+        m, now, lead, cap = self.dimension, inp.now, av.lead, self.stale_after
+        own_age = min(cap, max(0.0, now - inp.own_time))
+        ov = inp.own_velocity
+        ox, oy, oz = (own[0] + own_age * ov[0], own[1] + own_age * ov[1],
+                      own[2] + own_age * ov[2])  # where the vehicle is now
+        me = (ox + lead * ov[0], oy + lead * ov[1], oz + lead * ov[2])
+        points: list[tuple[float, float, float]] = []
+        ids: list[int] = []
+        shares: list[float] = []
+        near2 = far2 = math.inf  # nearest vehicle; nearest non-neighbour's lead point
+        nb = self._neighbour_ids
+        sensed = [sl[0] for sl in inp.neighbours if sl is not None]
+        sensed += [st for st in inp.nearby if st.id not in nb and st.id != self.row.id]
+        for st in sensed:
+            if not st.flags & AIRBORNE:
+                continue  # on the ground (before take-off, landed): nothing to keep away from
+            age = now - st.t
+            age = cap if age > cap else 0.0 if age < 0.0 else age
+            p, v = st.position, st.velocity
+            qx, qy, qz = p[0] + age * v[0], p[1] + age * v[1], p[2] + age * v[2]
+            lx, ly, lz = qx + lead * v[0], qy + lead * v[1], qz + lead * v[2]
+            # separations now (q) and of the lead points (l): the filter keeps the smaller
+            ax, ay, az = ox - qx, oy - qy, oz - qz
+            bx, by, bz = me[0] - lx, me[1] - ly, me[2] - lz
+            d2 = ax * ax + ay * ay + (az * az if m == 3 else 0.0)
+            l2 = bx * bx + by * by + (bz * bz if m == 3 else 0.0)
+            near2 = min(near2, d2)
+            if st.id not in nb and l2 < far2:
+                far2 = l2
+            if d2 < l2:  # the other as the filter sees it, from the own lead point
+                points.append((me[0] - ax, me[1] - ay, me[2] - az))
+            else:
+                points.append((lx, ly, lz))
+            ids.append(st.id)
+            shares.append(0.5 if st.flags & AVOID_ON and now - st.t <= cap else 1.0)
+        self.nearest = math.sqrt(near2)
+        self.near_gap = math.sqrt(far2)
+        return me, points, ids, shares
 
     def _gcs_check(self, inp: TickInput, events: list[str]) -> bool:
         """GCS-loss failsafe; True when the agent must land now."""
