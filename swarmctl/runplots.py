@@ -152,7 +152,8 @@ def scale_series(data: RunData) -> np.ndarray:
 
 
 def write_plots(data: RunData) -> list[Path]:
-    from swarmctl.plotting import plot_series, plot_trajectories
+    """Every plot of a run into its plots/ directory; returns the files written."""
+    from swarmctl.plotting import plot_trajectories
 
     out_dir = RunLayout(data.root).plots
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -166,8 +167,19 @@ def write_plots(data: RunData) -> list[Path]:
     paths = [plot_trajectories(out_dir / "trajectories.png", edges, traj, rel[a : b + 1],
                                title=f"{name}: whole flight, crosses t = {rel[a]:.0f} s, "
                                      f"dots t = {rel[b]:.0f} s")]
-    # One figure per flown phase, as the paper shows one figure per motion.
-    k = 0
+    paths += _phase_plots(data, out_dir, edges, rel, bands, (a, b))
+    paths += _series_plots(data, out_dir, rel, bands)
+    return paths
+
+
+def _phase_plots(data: RunData, out_dir: Path, edges, rel, bands, window) -> list[Path]:
+    """One figure per flown phase, as the paper shows one figure per motion."""
+    from swarmctl.plotting import plot_trajectories
+
+    m = int(data.design["dimension"])
+    name = data.design.get("formation", "")
+    a, b = window
+    paths, k = [], 0
     for t0, t1, label in bands:
         i0, i1 = np.searchsorted(rel, t0), np.searchsorted(rel, t1) - 1
         if label in ("takeoff", "land", None) or i1 - i0 < 3 or i0 < a or i1 > b:
@@ -179,6 +191,15 @@ def write_plots(data: RunData) -> list[Path]:
             rel[i0 : i1 + 1], snapshots=mid,
             title=f"{name}, phase {label}: crosses t = {t0:.0f} s, dots t = {mid[0]:.0f}, "
                   f"{t1:.0f} s"))
+    return paths
+
+
+def _series_plots(data: RunData, out_dir: Path, rel, bands) -> list[Path]:
+    """Shape error, speeds, size, the mode timeline, separation and principal scales."""
+    from swarmctl.plotting import plot_series
+
+    m = int(data.design["dimension"])
+    paths = []
     err = shape_series(data)
     paths.append(plot_series(out_dir / "shape_error.png", rel, {"shape error": err},
                              "distance to S (relative)", log=True, bands=bands,

@@ -320,6 +320,12 @@ def run(args: argparse.Namespace) -> int:
     _print_separation(args, tr, hook)
     if args.out:
         print(f"  trajectory -> {write_trajectory(args.out, sc, tr)}")
+    _write_plots(args, sc, tr)
+    return 0
+
+
+def _write_plots(args: argparse.Namespace, sc, tr) -> None:
+    """--plot (trajectories with snapshots) and --shape-plot (shape error and speed)."""
     if args.plot:
         from swarmctl.plotting import plot_trajectories
 
@@ -348,7 +354,6 @@ def run(args: argparse.Namespace) -> int:
             title=f"{sc.name} / {sc.mode} ({tr.method})",
         )
         print(f"  shape plot -> {png}")
-    return 0
 
 
 def _avoidance(args: argparse.Namespace):
