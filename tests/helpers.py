@@ -28,13 +28,20 @@ class ProcessGroup:
 
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen] = []
+        self.grace: dict[int, float] = {}  # pid -> seconds from SIGTERM to SIGKILL
 
-    def start(self, args: list[str], **kwargs) -> subprocess.Popen:
+    def start(self, args: list[str], stop_grace: float | None = None,
+              **kwargs) -> subprocess.Popen:
+        """Start a process in its own session; `stop_grace` bounds its SIGTERM-to-SIGKILL
+        time at teardown (a process that ignores SIGTERM, such as MAVProxy, then costs
+        seconds, not stop_all's whole timeout)."""
         kwargs.setdefault("stdout", subprocess.PIPE)
         kwargs.setdefault("stderr", subprocess.STDOUT)
         kwargs.setdefault("text", True)
         proc = subprocess.Popen(args, start_new_session=True, **kwargs)
         self.procs.append(proc)
+        if stop_grace is not None:
+            self.grace[proc.pid] = stop_grace
         return proc
 
     def swarmctl(self, *args: str, **kwargs) -> subprocess.Popen:
@@ -51,7 +58,7 @@ class ProcessGroup:
                     pass
         for proc in self.procs:
             try:
-                proc.wait(timeout=timeout)
+                proc.wait(timeout=self.grace.get(proc.pid, timeout))
             except subprocess.TimeoutExpired:
                 try:
                     os.killpg(proc.pid, 9)

@@ -45,7 +45,7 @@ def test_mavproxy_arms_takes_off_and_flies(processes, tmp_path):
     info = read_ready(sim)
     # MAVProxy reads commands from stdin (not with --non-interactive); it writes mav.tlog in cwd
     proxy = processes.start([sys.executable, MAVPROXY, f"--master={info['vehicles'][0]['url']}"],
-                            stdin=subprocess.PIPE, cwd=tmp_path)
+                            stdin=subprocess.PIPE, cwd=tmp_path, stop_grace=5.0)
     output: list[str] = []
     reader = threading.Thread(target=lambda: output.extend(iter(proxy.stdout.readline, "")),
                               daemon=True)
@@ -97,7 +97,7 @@ class Proxy:
 
     def __init__(self, processes, url: str, cwd: Path) -> None:
         self.proc = processes.start([sys.executable, MAVPROXY, f"--master={url}"],
-                                    stdin=subprocess.PIPE, cwd=cwd)
+                                    stdin=subprocess.PIPE, cwd=cwd, stop_grace=5.0)
         self.output: list[str] = []
         self.times: list[float] = []
         threading.Thread(target=self._read, daemon=True).start()

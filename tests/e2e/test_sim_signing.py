@@ -139,7 +139,7 @@ def _mavproxy(processes, tmp_path, url, params=True):
     if not Path(MAVPROXY).exists():
         pytest.skip("mavproxy.py not installed")
     proxy = processes.start([PY, MAVPROXY, f"--master={url}"], stdin=subprocess.PIPE,
-                            cwd=tmp_path)
+                            cwd=tmp_path, stop_grace=5.0)
     output: list[str] = []
     threading.Thread(target=lambda: output.extend(iter(proxy.stdout.readline, "")),
                      daemon=True).start()
