@@ -1,5 +1,5 @@
-"""`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15] [--security on|off|both]`:
-whole-swarm benchmark.
+"""`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15] [--security on|off|both]
+[--avoid on|off|both]`: whole-swarm benchmark.
 
 Per size N: a real run (emulator + GCS + N agent processes on this host, Zenoh on loopback,
 MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, then lands. Printed:
@@ -18,6 +18,13 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
   sec           the bus's security (`--security`): on = `swarmctl run`'s default (per-run
                 credentials, access policy at the router and the agents), off = an open bus;
                 `both` flies every size twice, on then off, to state what security costs
+  avoid         collision avoidance (`--avoid`): on = `swarmctl run`'s default (the CBF filter
+                and the proximity subscription by spatial cell), off = `safety: {avoid: false}`
+                (no proximity keys at all); `both` flies every size twice, on then off. Per
+                agent, the proximity keys' states published and received per second
+                (near pub/rx: the subscription's traffic; its CPU is the agents' cpu% on minus
+                off), the share of ticks the filter changed (filt%) and the smallest
+                separation between airborne vehicles on truth during the hold (min sep)
 
 Formations: N = 8 is the paper's (configs/paper8.yaml), others configs/bench/swarm_n<N>.yaml
 (sparse: Delaunay edges, ~5.5 neighbours; shipped for 50 and 100), configs/bench/rand_n<N>.yaml
@@ -62,6 +69,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--security", choices=("on", "off", "both"), default="on",
                         help="the bus's authentication and access control (on: the launcher's "
                              "default; both: each size on, then off)")
+    parser.add_argument("--avoid", choices=("on", "off", "both"), default="on",
+                        help="collision avoidance on the agents (on: `swarmctl run`'s "
+                             "default; both: each size on, then off, to state its cost)")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -203,17 +213,46 @@ def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: fl
     return np.concatenate(out) if out else np.array([])
 
 
+def avoidance_costs(csvs: dict[int, dict], t_a: float, t_b: float) -> dict:
+    """Per agent and second of [t_a, t_b]: proximity states published and received (the agents'
+    CSVs carry running counts: the difference over the window, so take-off is left out), and
+    the share of ticks the filter changed."""
+    pub = rx = ticks = filtered = 0.0
+    agents = 0
+    for c in csvs.values():
+        sel = np.flatnonzero((c["t"] >= t_a) & (c["t"] <= t_b))
+        if len(sel) < 2 or "near_pub" not in c:
+            continue
+        a, b = sel[0], sel[-1]
+        agents += 1
+        pub += c["near_pub"][b] - c["near_pub"][a]
+        rx += c["near_rx"][b] - c["near_rx"][a]
+        ticks += len(sel)
+        filtered += float(np.nansum(c["avoid"][sel]))
+    per = lambda x: round(x / agents / (t_b - t_a), 1) if agents and t_b > t_a else 0.0
+    return {"near_pub_per_s": per(pub), "near_rx_per_s": per(rx),
+            "filtered_pct": round(100.0 * filtered / ticks, 2) if ticks else 0.0}
+
+
+def airborne_min_separation(positions: np.ndarray, up: float = 0.3) -> float:
+    """Smallest distance between two vehicles both higher than `up` (m; inf: fewer than two)."""
+    from sim.separation import min_separation
+
+    return min_separation(positions[positions[:, 2] > up])[0]
+
+
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
               design: Design, bus: str = "auto", realtime: str = "auto",
-              security: bool = True) -> dict:
+              security: bool = True, avoid: bool = True) -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
     h = min(design.h, 1.5 / design.stress.lambda_max)
     cfg = _swarm_file(workdir, n, formation, rate, h, bus)
-    run_dir = workdir / f"run{n}-{rate:g}-{'sec' if security else 'open'}"
+    run_dir = (workdir / f"run{n}-{rate:g}-{'sec' if security else 'open'}"
+               f"-{'avoid' if avoid else 'noavoid'}")
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
-                   realtime=realtime, insecure=not security)
+                   realtime=realtime, insecure=not security, avoid=avoid)
     sampler = _Sampler(RunLayout(run_dir).run_json)
     sampler.start()
     t0 = time.time()
@@ -265,7 +304,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     achieved = ticks / n / span if span > 0 else float("nan")
     degrees = sum(len(a.neighbours) for a in plan.design.agents)
     agents = [k for k in sampler.cpu if k.startswith("agent-")]
-    err = float("nan")
+    err = min_sep = float("nan")
     try:
         from swarmctl.formation.shape import shape_error
 
@@ -273,6 +312,8 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
                                  ("east", "north", "up"), ("v_east", "v_north", "v_up"))
         k = min(np.searchsorted(tr.times, t_b), len(tr.times) - 1)
         err = shape_error(np.asarray(plan.design.reference), tr.positions[k, :, :2])
+        steady = np.flatnonzero((tr.times >= t_a) & (tr.times <= t_b))
+        min_sep = min(airborne_min_separation(tr.positions[j]) for j in steady[::5])
     except Exception:
         pass
     p50, p99 = _percentiles(lat_a * 1e3)
@@ -303,6 +344,8 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "states_per_s": round(n * achieved, 0),
         "delivered_per_s": round(degrees * achieved, 0),
         "shape_error": err, "run_dir": str(run_dir),
+        "avoid": "on" if avoid else "off", **avoidance_costs(csvs, t_a, t_b),
+        "min_separation": min_sep,
     }
 
 
@@ -316,7 +359,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'e2e p50/p99 ms':>15} "
           f"{'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'rtr%':>5} {'states/s':>8} "
-          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5} {'sec':>3}  sched",
+          f"{'deliv/s':>8} {'up s':>6} {'air s':>6} {'shape e':>8} {'old%':>5} {'sec':>3} "
+          f"{'avoid':>5} {'near pub/rx':>11} {'filt%':>5} {'min sep':>7}  sched",
           flush=True)
     from swarmctl.config.formation import load_formation
     from swarmctl.launch import compute_design
@@ -330,12 +374,12 @@ def run(args: argparse.Namespace) -> int:
               f"({design.stress.route} route, margin {design.stress.margin:.3g}, "
               f"lambda_max {design.stress.lambda_max:.3g})", flush=True)
         rate = args.rate_100 if n >= 100 and args.rate_100 else args.rate
-        securities = {"on": [True], "off": [False], "both": [True, False]}[args.security]
-        for r, secure in ((r, sec) for r in (
+        both = {"on": [True], "off": [False], "both": [True, False]}
+        for r, secure, avoid in ((r, sec, av) for r in (
                 [rate, args.rate] if n >= 100 and rate != args.rate else [rate])
-                for sec in securities):
+                for sec in both[args.security] for av in both[args.avoid]):
             res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime,
-                            secure)
+                            secure, avoid)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "
@@ -346,7 +390,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['delivered_per_s']:>8} "
                   f"{res['startup_alive_s']!s:>6} {res['startup_airborne_s']!s:>6} "
                   f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5} "
-                  f"{res['security']:>3}  "
+                  f"{res['security']:>3} {res['avoid']:>5} "
+                  f"{res['near_pub_per_s']:>5}/{res['near_rx_per_s']:<5} "
+                  f"{res['filtered_pct']:>5} {res['min_separation']:>7.2f}  "
                   f"{res['scheduling']}  exit {res['exit']}", flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(results, indent=1) + "\n")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarmctl.bench.swarm import end_to_end_latency
+from swarmctl.bench.swarm import airborne_min_separation, avoidance_costs, end_to_end_latency
 
 P = 0.05
 
@@ -31,3 +31,27 @@ def test_sent_minus_the_publication_of_the_newest_state_used() -> None:
     assert len(end_to_end_latency(csvs, P, 10 * P, 10 * P)) == 0
     csvs[1].pop("age_2")
     assert len(end_to_end_latency({1: csvs[1]}, P, 10 * P, 10 * P)) == 0
+
+
+def _near(t, pub, rx, avoid):
+    return {"t": np.array(t, float), "near_pub": np.array(pub, float),
+            "near_rx": np.array(rx, float), "avoid": np.array(avoid, float)}
+
+
+def test_proximity_traffic_is_the_running_counts_over_the_window_per_agent() -> None:
+    csvs = {  # running counts: take-off (before t_a = 1) is left out
+        1: _near([0.0, 1.0, 2.0, 3.0], [50, 60, 70, 80], [500, 600, 650, 700], [0, 1, 1, 0]),
+        2: _near([0.0, 1.0, 2.0, 3.0], [0, 10, 30, 50], [0, 100, 200, 300], [0, 0, 0, 0]),
+        3: {"t": np.array([0.0, 1.0, 2.0, 3.0])},  # filter off: no proximity columns, not counted
+    }
+    got = avoidance_costs(csvs, t_a=1.0, t_b=3.0)
+    # agent 1: 20 pub, 100 rx, 2 of 3 ticks filtered; agent 2: 40 pub, 200 rx, none; 2 s
+    assert got == {"near_pub_per_s": 15.0, "near_rx_per_s": 75.0, "filtered_pct": 33.33}
+    assert avoidance_costs({3: csvs[3]}, 1.0, 3.0) == {
+        "near_pub_per_s": 0.0, "near_rx_per_s": 0.0, "filtered_pct": 0.0}
+
+
+def test_min_separation_counts_airborne_vehicles_only() -> None:
+    P = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [5.0, 0.0, 3.0], [6.5, 0.0, 3.0]])
+    assert airborne_min_separation(P) == pytest.approx(1.5)
+    assert airborne_min_separation(P[:3]) == float("inf")
