@@ -30,7 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from swarmctl.runrecord import RunDirError, RunLayout, read_csv, read_events, tracks_from_columns
+from swarmctl.runrecord import (
+    RunDirError,
+    RunLayout,
+    read_csv,
+    read_events,
+    separation_summary,
+    tracks_from_columns,
+)
 
 
 @dataclass(frozen=True)
@@ -221,6 +228,17 @@ def write_plots(data: RunData) -> list[Path]:
     return paths
 
 
+def monitor_counts(root: Path) -> dict[str, Any] | None:
+    """The emulator's separation monitor for the run (every physics tick, separation.json):
+    near misses (< warn_distance), collisions (< collision_distance), vehicles crashed. None
+    when the emulator wrote none (an older emulator, or a run without one)."""
+    sep = separation_summary(root)
+    if sep is None:
+        return None
+    keys = ("warn_distance", "collision_distance", "near_misses", "collisions", "min_distance")
+    return {**{k: sep.get(k) for k in keys}, "crashed": list(sep.get("crashed") or [])}
+
+
 def summarise(data: RunData) -> dict[str, Any]:
     """Phases with times and reasons, final shape error, max speeds, clips, stale events."""
     rel0 = data.t0
@@ -268,6 +286,7 @@ def summarise(data: RunData) -> dict[str, Any]:
             "below_d_safe_s": round(float(dt[finite & (dist < d_safe)].sum()), 2)
             if d_safe else None,
         },
+        "monitor": monitor_counts(data.root),
         "avoid_ticks": {str(i): n for i, n in sorted(avoid.items())},
         "scales": {"final": [round(float(x), 3) for x in scales[b]] if len(scales) else None,
                    "min_flying": round(float(scales[a : b + 1, -1].min()), 3)
@@ -299,6 +318,12 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"{sep['pair'][1]} at {sep['t']:.1f} s){under}; collision avoidance "
                      f"{'on' if sep.get('avoid') else 'off' if sep.get('avoid') is False else '?'}"
                      f", {sum(s.get('avoid_ticks', {}).values())} filtered ticks")
+    mon = s.get("monitor")
+    if mon:
+        crashed = f", crashed: {mon['crashed']}" if mon["crashed"] else ""
+        lines.append(f"separation monitor (emulator, every physics tick): {mon['near_misses']} "
+                     f"near misses (< {mon['warn_distance']:g} m), {mon['collisions']} "
+                     f"collisions (< {mon['collision_distance']:g} m){crashed}")
     sc = s.get("scales") or {}
     if sc.get("final"):
         lines.append("principal scales (final): " + "/".join(f"{x:.2f}" for x in sc["final"])

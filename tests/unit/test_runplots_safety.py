@@ -67,3 +67,17 @@ def test_the_report_shows_the_minimum_separation_and_writes_the_plots(tmp_path):
         assert (tmp_path / "run" / "plots" / name).stat().st_size > 1000
     write_run(tmp_path / "off", avoid=False)
     assert "collision avoidance off" in report(tmp_path / "off")
+
+
+def test_the_report_adds_the_emulators_separation_monitor_counts(tmp_path):
+    write_run(tmp_path / "run")
+    assert "separation monitor" not in report(tmp_path / "run")  # no separation.json: no line
+    (tmp_path / "run" / "separation.json").write_text(json.dumps({
+        "warn_distance": 1.0, "collision_distance": 0.6, "on_collision": "record",
+        "min_distance": 0.5, "min_time": 6.0, "min_pair": [1, 2], "near_misses": 1,
+        "collisions": 1, "open_encounters": 0, "current_min": 4.0, "crashed": []}))
+    text = report(tmp_path / "run")
+    assert ("separation monitor (emulator, every physics tick): 1 near misses (< 1 m), "
+            "1 collisions (< 0.6 m)") in text
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["monitor"]["near_misses"] == 1 and s["monitor"]["crashed"] == []
