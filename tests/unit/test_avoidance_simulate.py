@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.separation import min_separation
-from swarmctl.avoidance import Barrier, SwarmFilter
+from swarmctl.avoidance import Barrier, SafetyFilter, SwarmFilter
 from swarmctl.formation.motion import AffineField
 from swarmctl.formation.shape import shape_error
 from swarmctl.formation.simulate import Variant, sample_times, simulate
@@ -159,3 +159,58 @@ def test_issue_13_cage3d_pitch_offline(seed) -> None:
     assert img.min_scale >= 1.5 and mon.near_misses == mon.collisions == 0
     img, mon = fly(flat, SwarmFilter(Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=5.0)))
     assert mon.min_distance >= D_SAFE * (1 - 1e-7)
+
+
+class AgentFilters:
+    """Each agent's own SafetyFilter (the agent tick's: counts, and times its stops), sensing
+    every vehicle within the barrier's relevant distance: the ``filter`` hook of Variant, to
+    be called once per control period (ZOH), so the filter's time is the tick time."""
+
+    def __init__(self, barrier: Barrier, n: int) -> None:
+        self.barrier = barrier
+        self.filters = [SafetyFilter(barrier) for _ in range(n)]
+        self.longest_stop = np.zeros(n)
+
+    def __call__(self, t: float, P: np.ndarray, U: np.ndarray) -> np.ndarray:
+        out = U.copy()
+        reach = self.barrier.relevant_distance()
+        for i, f in enumerate(self.filters):
+            near = [j for j in range(len(P)) if j != i and np.linalg.norm(P[j] - P[i]) < reach]
+            step = f.step(t, P[i].tolist(), U[i].tolist(), P[near].tolist())
+            out[i] = step.out.v
+            self.longest_stop[i] = max(self.longest_stop[i], step.stopped_for)
+        return out
+
+
+@pytest.mark.parametrize("mode", ["shrink", "consensus"])
+def test_shrinking_below_the_vehicles_is_a_reported_stall_not_a_silent_one(mode) -> None:
+    """The paper's 8 agents at 4 m per unit (h 1.5, as the demo flies them) told to shrink to a
+    point, by pure scaling or by the spiralling consensus: the filter keeps every pair >= D_s
+    and the formation stops at the vehicles' limit (unfiltered it would be 5.8 m x exp(-8),
+    2 mm, across). Pure scaling jams for good: every agent is held (almost) still while its
+    command asks to move, far longer than `report_after` (3 s), so every agent reports it.
+    The spiral jams too, then its rotation churns the cluster (the order of the vehicles
+    changes, the centroid drifts a few metres): stops come and go, and the longest still
+    lasts well over `report_after`, so the stall is reported, never silent."""
+    from swarmctl.agent.settings import Avoidance
+    from tests.unit.formation.gen import paper8
+
+    d = paper8()
+    m = 2
+    field = (AffineField(-0.2 * np.eye(m), np.zeros(m)) if mode == "shrink"
+             else d.document.mode_field("consensus"))
+    barrier = Barrier(d_safe=D_SAFE, gamma=4.0, max_speed=3.0)
+    hook = AgentFilters(barrier, 8)
+    P0 = np.asarray(d.reference) * 4.0
+    tr = simulate(d.closed_loop(field, h=1.5), P0, sample_times(40.0, dt=0.02),
+                  Variant(saturate=3.0, period=0.02, filter=hook))
+    assert min_over(tr) >= D_SAFE * (1 - 1e-7)
+    assert sum(f.infeasible for f in hook.filters) == 0
+    radius = lambda P: np.linalg.norm(P - P.mean(axis=0), axis=1).mean()  # noqa: E731
+    assert radius(tr.final) < 0.5 * radius(P0)
+    report_after = Avoidance().report_after  # the agents' default (3 s)
+    if mode == "shrink":
+        assert hook.longest_stop.min() > 5 * report_after, hook.longest_stop
+        assert np.abs(tr.final.mean(axis=0)).max() < 0.2  # held, not drifting
+    else:
+        assert hook.longest_stop.max() > 3 * report_after, hook.longest_stop
