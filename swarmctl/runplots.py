@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmctl.agent.records import HELD_NOTE
 from swarmctl.runrecord import (
     RunDirError,
     RunLayout,
@@ -228,6 +229,18 @@ def write_plots(data: RunData) -> list[Path]:
     return paths
 
 
+def held_agents(lay: RunLayout) -> list[int]:
+    """Agents whose status said, at least once, that collision avoidance held them (almost)
+    still for longer than their report_after while the formation asked them to move."""
+    if not lay.status.is_file():
+        return []
+    import csv
+
+    with lay.status.open(newline="") as f:
+        return sorted({int(r["id"]) for r in csv.DictReader(f)
+                       if HELD_NOTE in (r.get("note") or "")})
+
+
 def monitor_counts(root: Path) -> dict[str, Any] | None:
     """The emulator's separation monitor for the run (every physics tick, separation.json):
     near misses (< warn_distance), collisions (< collision_distance), vehicles crashed. None
@@ -288,6 +301,7 @@ def summarise(data: RunData) -> dict[str, Any]:
         },
         "monitor": monitor_counts(data.root),
         "avoid_ticks": {str(i): n for i, n in sorted(avoid.items())},
+        "avoid_held": held_agents(lay),
         "scales": {"final": [round(float(x), 3) for x in scales[b]] if len(scales) else None,
                    "min_flying": round(float(scales[a : b + 1, -1].min()), 3)
                    if b >= a and len(scales) else None,
@@ -318,6 +332,10 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"{sep['pair'][1]} at {sep['t']:.1f} s){under}; collision avoidance "
                      f"{'on' if sep.get('avoid') else 'off' if sep.get('avoid') is False else '?'}"
                      f", {sum(s.get('avoid_ticks', {}).values())} filtered ticks")
+    if s.get("avoid_held"):
+        lines.append(f"collision avoidance held agent(s) {s['avoid_held']} still while the "
+                     "formation asked them to move (it wants them closer than d_safe: see "
+                     "their logs; change the mode or scale up the formation)")
     mon = s.get("monitor")
     if mon:
         crashed = f", crashed: {mon['crashed']}" if mon["crashed"] else ""

@@ -12,6 +12,7 @@ CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq
              "avoid", "avoid_infeasible", "nearest", "near_pub", "near_rx")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
 AVOID_NOTE = "collision avoidance changed the command (it distorts the shape)"
+HELD_NOTE = "collision avoidance has held this agent still"  # a stop over report_after
 
 
 class EventLog:
@@ -131,9 +132,8 @@ def status_notes(ctl, phase, vehicle, stale_after: float) -> list[str]:
     if ctl.avoid_ticks:
         notes.append(f"{AVOID_NOTE} ({ctl.avoid_ticks} ticks, {ctl.avoid_infeasible} boxed in)")
     if ctl.avoid is not None and ctl.avoid_stopped_for > ctl.avoid.report_after:
-        notes.append(f"collision avoidance has held this agent still for "
-                     f"{ctl.avoid_stopped_for:.0f} s (the formation wants it closer than "
-                     "d_safe)")
+        notes.append(f"{HELD_NOTE} for {ctl.avoid_stopped_for:.0f} s (the formation wants "
+                     "it closer than d_safe)")
     if phase.name in ("FLYING", "HOLD") and vehicle is not None and vehicle.heartbeat_age() > 3.0:
         notes.append(f"vehicle link lost ({vehicle.heartbeat_age():.0f} s without heartbeat)")
     if ctl.stale_now:

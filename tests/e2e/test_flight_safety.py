@@ -1,6 +1,8 @@
 """End-to-end flight safety (issue 13), real processes through `swarmctl run`, judged on the
 emulator's ground truth (truth.csv: every vehicle at the truth rate; pair distances computed here
-and by swarmctl/runplots.py, the emulator's separation monitor not being wired yet).
+and by swarmctl/runplots.py) and on the emulator's own separation monitor (every physics tick:
+near_miss rows in events.csv, the counts in separation.json and the run summary; the launcher sets
+its warning distance to d_safe).
 
 Three runs, shared by the tests:
 
@@ -22,6 +24,7 @@ GCS decides on states a pose period old of lagging vehicles).
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import subprocess
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarmctl.runrecord import RunLayout, read_csv, read_events
+from swarmctl.runrecord import RunLayout, read_csv, read_events, separation_summary
 from tests.e2e.test_swarm_flight import PAPER8, _phase_times, _truth, launch_args
 from tests.helpers import ProcessGroup
 
@@ -169,6 +172,8 @@ def test_crossing_paths_during_acquisition_keep_d_safe(crossing):
     assert st["avoid_ticks"].max() > 0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["separation"]["min_m"] >= KEPT and summary["separation"]["avoid"]
+    monitor = separation_summary(run_dir)  # the emulator's, every physics tick
+    assert monitor["collisions"] == 0 and monitor["min_distance"] >= KEPT, monitor
     assert (lay.plots / "separation.png").is_file() and (lay.plots / "scales.png").is_file()
 
 
@@ -217,6 +222,17 @@ def test_without_the_filter_the_same_consensus_brings_vehicles_closer_than_d_saf
     assert summary["separation"]["min_m"] < D_SAFE
     assert summary["separation"]["below_d_safe_s"] > 1.0 and not summary["separation"]["avoid"]
     assert "collision avoidance off" in (run_dir / "summary.txt").read_text()
+    # ... and the emulator's monitor reported them: near misses in events.csv (pair, time,
+    # distance), counted in separation.json and in the run summary
+    with open(run_dir / "events.csv", newline="") as f:
+        near = [r for r in csv.DictReader(f) if r["event"] == "near_miss"]
+    assert near and all("with vehicle" in r["detail"] and "closest" in r["detail"]
+                        for r in near), near
+    monitor = separation_summary(run_dir)
+    assert monitor["warn_distance"] == D_SAFE and monitor["near_misses"] >= 1, monitor
+    assert monitor["min_distance"] < D_SAFE
+    assert summary["monitor"]["near_misses"] == monitor["near_misses"]
+    assert "near misses (< 1 m)" in (run_dir / "summary.txt").read_text()
 
 
 # ------------------------------------------------------------------------ 3D
@@ -238,3 +254,5 @@ def test_cage3d_pitch_keeps_d_safe_and_a_full_dimensional_image(cage3d):
     img = read_csv(RunLayout(run_dir).image)
     flying = (img["t"] >= t0) & (img["t"] <= t1)
     assert img["s3"][flying].min() >= 1.5 and img["degenerate"][flying].max() == 0
+    monitor = separation_summary(run_dir)  # the emulator's, every physics tick
+    assert monitor["collisions"] == 0 and monitor["min_distance"] >= KEPT, monitor

@@ -81,3 +81,19 @@ def test_the_report_adds_the_emulators_separation_monitor_counts(tmp_path):
             "1 collisions (< 0.6 m)") in text
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["monitor"]["near_misses"] == 1 and s["monitor"]["crashed"] == []
+
+
+def test_the_report_names_the_agents_collision_avoidance_held_still(tmp_path):
+    from swarmctl.agent.records import HELD_NOTE
+
+    write_run(tmp_path / "run")
+    assert "held agent" not in report(tmp_path / "run")
+    (tmp_path / "run" / "gcs" / "status.csv").write_text(
+        "t_rx,id,speed_clips,fence_clips,note,avoid_ticks\n"
+        f'1,1,0,0,"{HELD_NOTE} for 4 s (the formation wants it closer than d_safe)",12\n'
+        '1,2,0,0,"collision avoidance changed the command",30\n'
+        f'2,7,0,0,"x; {HELD_NOTE} for 3 s (the formation wants it closer than d_safe)",3\n'
+        f'3,1,0,0,"{HELD_NOTE} for 5 s",12\n')
+    text = report(tmp_path / "run")
+    assert "collision avoidance held agent(s) [1, 7] still while the formation asked" in text
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["avoid_held"] == [1, 7]
