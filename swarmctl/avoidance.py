@@ -68,6 +68,9 @@ if TYPE_CHECKING:  # numpy only for the whole-swarm filter: an agent process imp
 
 _TOL = 1e-10  # feasibility / multiplier tolerance (relative to max(1, v_max))
 STALL_FRACTION = 0.2  # an intervention leaving at most this fraction of the wanted speed stalls
+# how an agent's status note says the filter has held it still past report_after (the GCS and
+# the run report look for it)
+HELD_NOTE = "collision avoidance has held this agent still"
 
 
 class AvoidanceError(SwarmctlError):

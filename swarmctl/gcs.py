@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmctl.avoidance import HELD_NOTE
 from swarmctl.bus.codec import (
     AgentState,
     AgentStatus,
@@ -98,6 +99,7 @@ class AgentView:
     seen_alive: bool = False
     lost: bool = False
     stale_reported: frozenset[int] = frozenset()
+    held_reported: bool = False  # its status says collision avoidance holds it still
     vehicle_lost_since: float | None = None
     was_airborne: bool = False
 
@@ -389,6 +391,22 @@ class GroundStation:
         P = np.array([s.position[: self.m] for s in states], dtype=float)
         return P, ids
 
+    def _report_held(self, v: AgentView, st: AgentStatus) -> None:
+        """Events `avoid_held` / `avoid_released` (and a console line) when an agent's status
+        starts / stops saying that collision avoidance holds it (almost) still while the
+        formation asks it to move: the mission does not end a phase for it (a size or shape
+        the vehicles' separation forbids is never reached), the operator decides."""
+        held = HELD_NOTE in st.note
+        if held == v.held_reported:
+            return
+        v.held_reported = held
+        if held:
+            self.recorder.event("avoid_held", agent=v.id, note=st.note)
+            print(f"GCS: collision avoidance holds agent {v.id} still: the formation wants its "
+                  "vehicles closer than d_safe (change the mode or scale up)", flush=True)
+        else:
+            self.recorder.event("avoid_released", agent=v.id)
+
     def observe(self, now: float) -> Observation:
         P, _ = self.positions()
         err = size = None
@@ -430,6 +448,8 @@ class GroundStation:
                 if st.stale:
                     self.recorder.event("stale", agent=v.id, neighbours=list(st.stale))
                 v.stale_reported = frozenset(st.stale)
+            if st is not None:
+                self._report_held(v, st)
         self.landed = landed
         img = self.image
         if img is not None and airborne == len(self.agents) and (

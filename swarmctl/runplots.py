@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from swarmctl.agent.records import HELD_NOTE
+from swarmctl.avoidance import HELD_NOTE
 from swarmctl.runrecord import (
     RunDirError,
     RunLayout,

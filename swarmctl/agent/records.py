@@ -7,12 +7,13 @@ import os
 import time
 from pathlib import Path
 
+from swarmctl.avoidance import HELD_NOTE
+
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
              "speed_clip", "fence_clip", "latency", "lateness", "published", "sent",
              "avoid", "avoid_infeasible", "nearest", "near_pub", "near_rx")
 CLIPPING_NOTE = "per-agent clipping distorts the shape"
 AVOID_NOTE = "collision avoidance changed the command (it distorts the shape)"
-HELD_NOTE = "collision avoidance has held this agent still"  # a stop over report_after
 
 
 class EventLog:

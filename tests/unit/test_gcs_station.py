@@ -231,3 +231,29 @@ def test_a_restarted_gcs_holds_and_numbers_its_modes_in_a_new_epoch(gcs, tmp_pat
         assert read_events(gcs.options.run_dir, "gcs-restart")
     finally:
         again.recorder.close()
+
+
+def test_an_agent_held_still_by_collision_avoidance_is_an_event_and_its_release_too(gcs):
+    """The agents say it in their status note; the GCS makes it an event (once per hold) and
+    leaves the mission alone: the operator decides (change the mode or scale up)."""
+    from dataclasses import replace
+
+    from swarmctl.avoidance import HELD_NOTE
+
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    gcs.tick()
+    held = replace(_status(3), note=f"{HELD_NOTE} for 4 s (the formation wants it closer than "
+                                    "d_safe)")
+    for _ in range(2):  # the same hold in two statuses: one event
+        gcs.on_status(gcs.keys.status(3), encode(held))
+        gcs.tick()
+    [ev] = read_events(gcs.options.run_dir, "avoid_held")
+    assert ev["agent"] == 3 and HELD_NOTE in ev["note"]
+    assert not read_events(gcs.options.run_dir, "avoid_released")
+    assert not gcs.runner.aborted
+    _feed(gcs, 3)
+    gcs.tick()
+    [ev] = read_events(gcs.options.run_dir, "avoid_released")
+    assert ev["agent"] == 3

@@ -84,7 +84,7 @@ def test_the_report_adds_the_emulators_separation_monitor_counts(tmp_path):
 
 
 def test_the_report_names_the_agents_collision_avoidance_held_still(tmp_path):
-    from swarmctl.agent.records import HELD_NOTE
+    from swarmctl.avoidance import HELD_NOTE
 
     write_run(tmp_path / "run")
     assert "held agent" not in report(tmp_path / "run")
