@@ -11,6 +11,7 @@ import math
 import threading
 import time
 
+from swarmctl.avoidance import HELD_NOTE
 from swarmctl.commands._target import add_target_options, open_client
 
 
@@ -102,6 +103,10 @@ def table(summary: dict | None, states: dict, status: dict, now: float,
                      f"{stale:<10} {lat}")
     if clipped:
         lines.append("note: clips (speed/fence) are per-agent and distort the shape; lower kappa")
+    held = sorted(i for i, st in status.items() if HELD_NOTE in st.note)
+    if held:
+        lines.append(f"note: collision avoidance holds agent(s) {held} still: the formation "
+                     "wants its vehicles closer than d_safe; change the mode or scale up")
     if dropped:
         lines.append(f"note: {dropped} payload(s) dropped: malformed, or about another agent "
                      "than their key's")
