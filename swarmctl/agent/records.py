@@ -7,6 +7,8 @@ import os
 import time
 from pathlib import Path
 
+from swarmctl.avoidance import HELD_NOTE
+
 CSV_FIXED = ("t", "tick", "x", "y", "z", "vx_cmd", "vy_cmd", "vz_cmd", "mode_seq", "hold",
              "speed_clip", "fence_clip", "latency", "lateness", "published", "sent",
              "avoid", "avoid_infeasible", "nearest", "near_pub", "near_rx")
@@ -131,9 +133,8 @@ def status_notes(ctl, phase, vehicle, stale_after: float) -> list[str]:
     if ctl.avoid_ticks:
         notes.append(f"{AVOID_NOTE} ({ctl.avoid_ticks} ticks, {ctl.avoid_infeasible} boxed in)")
     if ctl.avoid is not None and ctl.avoid_stopped_for > ctl.avoid.report_after:
-        notes.append(f"collision avoidance has held this agent still for "
-                     f"{ctl.avoid_stopped_for:.0f} s (the formation wants it closer than "
-                     "d_safe)")
+        notes.append(f"{HELD_NOTE} for {ctl.avoid_stopped_for:.0f} s (the formation wants "
+                     "it closer than d_safe)")
     if phase.name in ("FLYING", "HOLD") and vehicle is not None and vehicle.heartbeat_age() > 3.0:
         notes.append(f"vehicle link lost ({vehicle.heartbeat_age():.0f} s without heartbeat)")
     if ctl.stale_now:
