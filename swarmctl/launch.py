@@ -557,9 +557,17 @@ class Launch:
         self.sup = Supervisor(self.plan.layout.logs)
         self._signalled: str | None = None
 
-    def say(self, text: str) -> None:
-        if not self.quiet:
-            print(text, flush=True)
+    def say(self, text: str, stream=None) -> None:
+        """A progress line on stdout (or `stream`). A terminal that hung up (closed: every write
+        fails) must not stop the launcher from landing the swarm: from then on its output goes
+        to <run>/logs/launcher.log."""
+        if self.quiet and stream is None:
+            return
+        try:
+            print(text, file=stream or sys.stdout, flush=True)
+        except OSError:
+            output_to_file(self.plan.layout.logs / "launcher.log")
+            print(text, file=stream or sys.stdout, flush=True)
 
     def _on_signal(self, signum, _frame) -> None:
         self._signalled = signal.Signals(signum).name
@@ -702,7 +710,7 @@ class Launch:
         if not rec["enabled"]:
             note = (f"launcher: WARNING: {rec['note']} (security off: {rec['why']}); "
                     "see docs/security.md")
-            print(note, file=sys.stderr, flush=True)
+            self.say(note, stream=sys.stderr)
             return
         self.say(f"security: bus authenticated, access policy at the router and the agents; "
                  f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
@@ -910,6 +918,19 @@ class Launch:
         if left:
             self.say(f"launcher: {len(left)} agent(s) still flying after {self.land_timeout:g} s "
                      f"({', '.join(left)}); stopping them")
+
+
+def output_to_file(path: Path) -> None:
+    """Point this process's stdout and stderr (file descriptors 1 and 2: also what the
+    interpreter writes at exit and any traceback) at `path`, appended to; for a process whose
+    terminal has gone."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    for target in (1, 2):
+        os.dup2(fd, target)
+    os.close(fd)
+    os.write(2, f"launcher: the terminal hung up; output continues here ({time.ctime()})\n"
+             .encode())
 
 
 def _tail(path: Path, lines: int = 3) -> str:

@@ -163,3 +163,26 @@ def test_realtime_puts_every_thread_of_a_child_under_round_robin():
         p.wait()
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the probe put this thread back
     assert realtime(p.pid, 1).startswith("SCHED_RR priority 1 (0 thread")  # gone: no raise
+
+
+def test_launcher_output_survives_a_hung_up_terminal(tmp_path):
+    """A closed terminal fails every write (EIO): the launcher's lines (and anything printed at
+    its exit) go on to <run>/logs/launcher.log instead of stopping it before it lands."""
+    import subprocess
+
+    script = (
+        "import sys, time, types\n"
+        "from pathlib import Path\n"
+        "from swarmctl.launch import Launch\n"
+        f"logs = Path({str(tmp_path)!r})\n"
+        "plan = types.SimpleNamespace(layout=types.SimpleNamespace(logs=logs))\n"
+        "time.sleep(1.0)\n"
+        "Launch(plan).say('landing the swarm')\n"
+        "print('after')\n")
+    master, slave = os.openpty()
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=slave, stderr=slave)
+    os.close(slave)
+    os.close(master)  # the terminal hangs up before the first line
+    assert proc.wait(timeout=30) == 0
+    text = (tmp_path / "launcher.log").read_text()
+    assert "terminal hung up" in text and "landing the swarm" in text and "after" in text
