@@ -41,13 +41,13 @@ from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
-# MAVLink 2 signing of the agent-vehicle links. A secured run always writes one key per vehicle
-# (<run>/security/mavlink/vehicle-<i>.key); the launcher hands them to the agents
-# (`vehicle.signing_key`) and to the emulator (`signing_key` of each vehicle in sim.json) only
-# with this switch on, which needs an emulator that verifies and signs: a signing agent drops
-# every unsigned frame of its vehicle, so against an emulator that does not sign it would never
-# see its telemetry. Off until the emulator side of signing (sim/signing.py) is wired in.
-VEHICLE_SIGNING = False
+# MAVLink 2 signing of the agent-vehicle links, in every secured run: one key per vehicle
+# (<run>/security/mavlink/vehicle-<i>.key), handed to its agent (`vehicle.signing_key`) and to
+# the emulator (`signing_key` of each vehicle in sim.json), which then accepts only frames
+# signed with it and signs what it sends (sim/signing.py). A switch for one reason: flying
+# against an emulator or autopilot that does not sign, where a signing agent would drop every
+# unsigned frame of its vehicle and never see its telemetry.
+VEHICLE_SIGNING = True
 
 
 AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
@@ -714,9 +714,9 @@ class Launch:
             return
         self.say(f"security: bus authenticated, access policy at the router and the agents; "
                  f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
-                 "locked to their vehicles" + ("; signed" if rec["vehicle_signing"] else
-                                               " (MAVLink signing off: the emulator does not "
-                                               "verify signatures yet)"))
+                 "locked to their vehicles" + ("; MAVLink 2 signed (a key per vehicle)"
+                                               if rec["vehicle_signing"] else
+                                               " (MAVLink signing off: VEHICLE_SIGNING)"))
 
     def _open_client(self):
         """The launcher's session: the operator's (status, requests to the GCS), and it holds

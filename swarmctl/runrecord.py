@@ -126,7 +126,9 @@ def new_run_dir(base: Path, name: str) -> Path:
 STATE_COLUMNS = ["t", "id", "t_state", "x", "y", "z", "vx", "vy", "vz", "flags"]
 STATUS_COLUMNS = ["t_rx", "id", "seq", "t", "phase", "mode_seq", "ticks", "speed_clips",
                   "fence_clips", "stale_ticks", "dropped", "overruns", "latency_last",
-                  "latency_max", "stale", "note", "avoid_ticks", "nearest"]
+                  "latency_max", "stale", "note", "avoid_ticks", "nearest",
+                  # what the agent's vehicle link refused so far (bus/codec.py LINK_DROP_KINDS)
+                  "link_spoofed", "link_unsigned", "link_badsig", "link_foreign", "link_bad"]
 
 
 def image_columns(m: int) -> list[str]:
@@ -199,7 +201,7 @@ class RunRecorder:
                                s.dropped, s.overruns, f"{s.latency_last:.6f}",
                                f"{s.latency_max:.6f}", " ".join(map(str, s.stale)), s.note,
                                s.avoid_ticks, "" if s.nearest == float("inf") else
-                               f"{s.nearest:.4f}"])
+                               f"{s.nearest:.4f}", *s.link_drops])
 
     def _maybe_flush(self) -> None:
         if time.monotonic() - self._last_flush > 1.0:

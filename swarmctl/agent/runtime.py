@@ -39,6 +39,7 @@ from swarmctl.agent.settings import AgentError, AgentSettings
 from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Avoid, Controller
 from swarmctl.agent.uplink import Uplink
 from swarmctl.bus.codec import (
+    LINK_DROP_KINDS,
     AgentState,
     AgentStatus,
     Command,
@@ -186,7 +187,10 @@ class AgentRuntime:
                 json.dumps(summary, indent=1) + "\n")
         self.log(f"exit: phase {summary['phase']}, {summary['ticks']} ticks, latency p50/p99 "
                  f"{ms(summary['latency_p50'])}/{ms(summary['latency_p99'])} ms, "
-                 f"{summary['overruns']} overruns, {summary['dropped']} dropped payloads")
+                 f"{summary['overruns']} overruns, {summary['dropped']} dropped payloads, "
+                 "vehicle link refused " + (", ".join(
+                     f"{n} {k}" for k, n in summary["vehicle_link_drops"].items() if n)
+                     or "nothing"))
 
     # ---------------------------------------------------------------- bus
     def _drain_inboxes(self) -> None:
@@ -279,7 +283,7 @@ class AgentRuntime:
             ctl.ticks, ctl.speed_clips, ctl.fence_clips, ctl.stale_ticks, self.dropped(),
             stats.overruns, stats.latency_last, stats.latency_window, ctl.stale_now,
             "; ".join(status_notes(ctl, self.phase, self.vehicle, self.s.stale_after)),
-            ctl.avoid_ticks, ctl.nearest)
+            ctl.avoid_ticks, ctl.nearest, self._link_drops())
         stats.latency_window = 0.0
         self.up.publish_status(encode_status(status))
 
@@ -291,6 +295,11 @@ class AgentRuntime:
         if v is None or v.position is None:
             return "unknown"
         return "landed" if v.on_ground() else "airborne"
+
+    def _link_drops(self) -> tuple[int, ...]:
+        """What the vehicle link refused so far, in the status's order (LINK_DROP_KINDS)."""
+        counts = self.vehicle.link_counters() if self.vehicle is not None else {}
+        return tuple(int(counts.get(k, 0)) for k in LINK_DROP_KINDS)
 
     def dropped(self) -> int:
         return self.up.dropped() + self.ctl.foreign_modes + self.ctl.implausible_modes
@@ -355,6 +364,8 @@ class AgentRuntime:
             "lateness_p50": percentile(late, 0.5),
             "lateness_p99": percentile(late, 0.99),
             "setpoints_sent": self.vehicle.setpoints_sent if self.vehicle else 0,
+            # frames/datagrams the vehicle link refused, by kind (bus/codec.py LINK_DROP_KINDS)
+            "vehicle_link_drops": dict(zip(LINK_DROP_KINDS, self._link_drops(), strict=True)),
             "avoidance": None if self.proximity is None else {
                 "ticks": ctl.avoid_ticks, "infeasible": ctl.avoid_infeasible,
                 "stalls": ctl.avoid_stalls, "near_published": self.proximity.published,

@@ -20,7 +20,7 @@ from typing import NamedTuple
 from swarmctl.bus.errors import DecodeError
 
 MAGIC = b"SW"
-VERSION = 3
+VERSION = 4
 _HEADER = struct.Struct("<2sBB")
 
 
@@ -134,6 +134,19 @@ class AgentStatus:
     note: str = ""
     avoid_ticks: int = 0  # ticks whose command the collision-avoidance filter changed
     nearest: float = math.inf  # m, the nearest vehicle the agent senses (inf: none sensed)
+    # frames and datagrams its vehicle link refused since it started, by LINK_DROP_KINDS
+    link_drops: tuple[int, ...] = (0,) * 5
+
+    @property
+    def link_drop_counts(self) -> dict[str, int]:
+        """The vehicle link's refusals by kind (LINK_DROP_KINDS), the non-zero ones."""
+        return {k: n for k, n in zip(LINK_DROP_KINDS, self.link_drops, strict=True) if n}
+
+
+# What an agent's vehicle link refuses (link/vehicle.py Vehicle.link_counters): datagrams from
+# another endpoint than its vehicle's, unsigned frames, bad signatures (wrong key or replay),
+# frames of another system id, and bytes that are not MAVLink.
+LINK_DROP_KINDS = ("spoofed", "unsigned", "badsig", "foreign", "bad")
 
 
 @dataclass(frozen=True)
@@ -169,7 +182,7 @@ Message = AgentState | ModeCommand | AgentStatus | Request | Reply | AgentComman
 _STATE = struct.Struct("<2sBBHHId6d")
 _MODE_HEAD = struct.Struct("<IIddBB")
 _STATUS_HEAD = struct.Struct("<HIdBIIIIIIIffB")
-_STATUS_TAIL = struct.Struct("<If")
+_STATUS_TAIL = struct.Struct("<If5I")
 _REQUEST_HEAD = struct.Struct("<IdBB")
 _REPLY_HEAD = struct.Struct("<IdB")
 _COMMAND = struct.Struct("<IdBH")
@@ -302,6 +315,8 @@ def encode_mode(m: ModeCommand) -> bytes:
 def encode_status(s: AgentStatus) -> bytes:
     if len(s.stale) > 255:
         raise ValueError("at most 255 stale neighbours fit in a status")
+    if len(s.link_drops) != len(LINK_DROP_KINDS):
+        raise ValueError(f"link_drops holds {len(LINK_DROP_KINDS)} counts {LINK_DROP_KINDS}")
     return (
         _header(MsgType.STATUS)
         + _STATUS_HEAD.pack(
@@ -310,7 +325,8 @@ def encode_status(s: AgentStatus) -> bytes:
         )
         + struct.pack(f"<{len(s.stale)}H", *s.stale)
         + _str16(s.note)
-        + _STATUS_TAIL.pack(s.avoid_ticks, s.nearest)
+        + _STATUS_TAIL.pack(s.avoid_ticks, s.nearest,
+                            *(min(int(n), 0xFFFFFFFF) for n in s.link_drops))
     )
 
 
@@ -401,12 +417,12 @@ def decode_status(payload: object) -> AgentStatus:
         raise DecodeError("non-finite time in STATUS")
     stale = r.unpack(struct.Struct(f"<{n_stale}H"))
     note = r.str16()
-    avoid, nearest = r.unpack(_STATUS_TAIL)
+    avoid, nearest, *link = r.unpack(_STATUS_TAIL)
     r.end()
     if math.isnan(nearest):
         raise DecodeError("NaN nearest distance in STATUS")
     return AgentStatus(aid, seq, t, ph, mode_seq, ticks, sc, fc, st, dr, ov, ll, lm, stale, note,
-                       avoid, nearest)
+                       avoid, nearest, tuple(link))
 
 
 def decode_request(payload: object) -> Request:

@@ -84,8 +84,9 @@ def table(summary: dict | None, states: dict, status: dict, now: float,
     else:
         lines.append("ground station: no answer")
     lines.append(f"{'id':>3} {'phase':<18} {'x':>8} {'y':>8} {'z':>6} {'speed':>6} {'age':>5} "
-                 f"{'clips':>11} {'avoid':>6} {'near':>6} {'stale':<10} latency")
+                 f"{'clips':>11} {'avoid':>6} {'near':>6} {'link':>6} {'stale':<10} latency")
     clipped = False
+    refused: dict[int, dict[str, int]] = {}
     for i in sorted(set(states) | set(status)):
         s, st = states.get(i), status.get(i)
         pos = s.position if s else (math.nan,) * 3
@@ -97,11 +98,18 @@ def table(summary: dict | None, states: dict, status: dict, now: float,
         lat = f"{st.latency_last * 1e3:.2f} ms" if st else "-"
         avoid = str(st.avoid_ticks) if st else "-"
         near = f"{st.nearest:.2f}" if st and math.isfinite(st.nearest) else "-"
+        link = str(sum(st.link_drops)) if st else "-"
+        if st and st.link_drop_counts:
+            refused[i] = st.link_drop_counts
         lines.append(f"{i:>3} {st.phase.name if st else '?':<18} {pos[0]:8.2f} {pos[1]:8.2f} "
                      f"{pos[2]:6.2f} {speed:6.2f} {age:5.2f} {clips:>11} {avoid:>6} {near:>6} "
-                     f"{stale:<10} {lat}")
+                     f"{link:>6} {stale:<10} {lat}")
     if clipped:
         lines.append("note: clips (speed/fence) are per-agent and distort the shape; lower kappa")
+    for i, kinds in refused.items():
+        lines.append(f"note: agent {i}'s vehicle link refused " + ", ".join(
+            f"{n} {k}" for k, n in kinds.items()) + " (spoofed: another endpoint; unsigned / "
+            "badsig: MAVLink signing; foreign: another system id; bad: not MAVLink)")
     if dropped:
         lines.append(f"note: {dropped} payload(s) dropped: malformed, or about another agent "
                      "than their key's")

@@ -16,8 +16,12 @@ holding agent 3's credential (each with a Zenoh id of its own) try what issue 12
   agent, states from the future);
 * agent 3's identity also links straight to agent 1's listen port (agent 1 accepts agent 3).
 
-Finally a datagram source on another local port sends a fake GLOBAL_POSITION_INT (10 m north)
-and heartbeats of vehicle 2 to agent 2's link port for 3 s. Then `swarmctl land`.
+Then a datagram source on another local port sends a fake GLOBAL_POSITION_INT (10 m north)
+and heartbeats of vehicle 2 to agent 2's link port for 3 s; and a second local process sends
+vehicle 4 (MAVLink 2 signed, as every secured run's vehicles are) unsigned and wrongly signed
+LAND, force-disarm and 3 m/s setpoints, and a replay of a signed setpoint recorded off agent
+4's link (its stream, its key, its signing time 2 s earlier: the bytes the agent sent then).
+Then `swarmctl land`.
 
 Every forbidden message is followed by an allowed canary on the same link (a link delivers in
 order): once the canary is seen the forbidden one was dropped, not late.
@@ -40,6 +44,7 @@ import numpy as np
 import psutil
 import pytest
 
+from sim.testing import read_truth
 from swarmctl.bus.codec import (
     AgentCommand,
     AgentState,
@@ -233,6 +238,46 @@ def _spoof_vehicle(run_dir: Path, i: int, seconds: float) -> dict:
             "vehicle_port": vehicle["ports"]["local"], "attacker_is_vehicle": False}
 
 
+MAV_VICTIM = 4  # the vehicle the second local process attacks over MAVLink
+
+
+def _recorded_setpoint(run_dir: Path, i: int, ago: float) -> bytes:
+    """A 3 m/s east setpoint as agent i's link signed it `ago` s before now: its source ids,
+    link id and key, the signing time then (what a recorder on the wire would hold)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from swarmctl.agent.settings import load_settings
+    from swarmctl.link.signing import load_key, signing_timestamp
+
+    v = load_settings(RunLayout(run_dir).agent_settings(i)).vehicle
+    m = mav.MAVLink(None, srcSystem=v.source_system, srcComponent=v.source_component)
+    m.signing.secret_key, m.signing.sign_outgoing, m.signing.link_id = \
+        load_key(v.signing_key, i), True, 0
+    m.signing.timestamp = signing_timestamp(time.time() - ago)
+    return bytes(m.set_position_target_local_ned_encode(
+        0, i, 1, 1, 3527, 0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0).pack(m))
+
+
+def _mavlink_attack(run_dir: Path, i: int) -> dict:
+    """test_sim_signing's attacker process against vehicle i of the flying swarm; the vehicle's
+    refusal counters (the emulator's control channel) before and after."""
+    from sim.testing import control
+    from tests.e2e.test_sim_signing import ATTACKER
+
+    ready = json.loads(RunLayout(run_dir).sim_ready.read_text())
+    [vehicle] = [v for v in ready["vehicles"] if v["sysid"] == i]
+    status = lambda: control(ready["control"], f"status {i}")["vehicles"][0]
+    before = status()
+    t0 = time.time()
+    r = subprocess.run([PY, "-c", ATTACKER, str(vehicle["vehicle_port"]),
+                        _recorded_setpoint(run_dir, i, 2.0).hex(), str(i)],
+                       capture_output=True, text=True, timeout=60)
+    t1 = time.time()
+    time.sleep(1.5)  # a 3 m/s setpoint, a LAND or a disarm, had one been applied, shows by now
+    return {"code": r.returncode, "output": r.stdout + r.stderr, "window": (t0, t1),
+            "before": before, "after": status()}
+
+
 @pytest.fixture(scope="module")
 def attacked(tmp_path_factory):
     d = tmp_path_factory.mktemp("attacker")
@@ -291,6 +336,9 @@ def attacked(tmp_path_factory):
         # 4. a datagram source on another local port, at agent 2's link
         out["spoof"] = _spoof_vehicle(run_dir, 2, 3.0)
         time.sleep(1.0)
+        out["link_status"] = _run_swarmctl("status", "--run", str(run_dir))
+        # 5. a second local process at vehicle 4's own port (signed)
+        out["mavlink"] = _mavlink_attack(run_dir, MAV_VICTIM)
         out["t_land"] = time.time()
         out["land"] = _run_swarmctl("land", "--run", str(run_dir))
         out["code"] = proc.wait(timeout=150)
@@ -298,6 +346,14 @@ def attacked(tmp_path_factory):
     out["info"] = json.loads(RunLayout(run_dir).run_json.read_text())
     out["log"] = (d / "launcher.log").read_text()
     yield out
+
+
+def read_events_csv(run_dir: Path) -> list[dict]:
+    """The emulator's events.csv rows."""
+    import csv
+
+    with open(run_dir / "events.csv", newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def _stamp(line: str) -> float:
@@ -441,3 +497,54 @@ def test_the_run_lands_and_leaves_nothing_running(attacked):
         assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == \
             psutil.STATUS_ZOMBIE
     assert attacked["info"]["security"]["enabled"] is True
+
+
+def test_the_agents_link_refusals_are_in_its_status_and_summary(attacked):
+    """What agent 2's link refused of the spoofing datagrams: in its status on the bus (the
+    operator's `swarmctl status`, the GCS's status.csv) and in its summary."""
+    run_dir, spoof = attacked["run_dir"], attacked["spoof"]
+    code, text = attacked["link_status"]
+    assert code == 0, text
+    [note] = [ln for ln in text.splitlines() if ln.startswith("note: agent 2's vehicle link")]
+    spoofed = int(re.search(r"(\d+) spoofed", note).group(1))
+    assert spoof["sent"] // 2 <= spoofed <= spoof["sent"], (note, spoof)
+    assert not any(ln.startswith("note: agent ") and "vehicle link" in ln
+                   for ln in text.splitlines() if ln != note), text  # signed links: clean
+    rows = read_csv(RunLayout(run_dir).status)
+    mine = rows["id"] == 2
+    assert rows["link_spoofed"][mine].max() >= spoofed
+    others = ~mine
+    for kind in ("spoofed", "unsigned", "badsig", "foreign", "bad"):
+        assert rows[f"link_{kind}"][others].max() == 0, kind
+    drops = _summary(run_dir, 2)["vehicle_link_drops"]
+    assert drops["spoofed"] >= spoofed and drops["unsigned"] == drops["badsig"] == 0, drops
+    assert all(sum(_summary(run_dir, i)["vehicle_link_drops"].values()) == 0
+               for i in range(1, 9) if i != 2)
+
+
+def test_a_second_process_cannot_command_a_signed_vehicle_of_the_swarm(attacked):
+    """Unsigned and wrongly signed LAND / disarm / setpoints and a replayed signed setpoint to
+    vehicle 4: none applied (truth.csv, setpoints.csv), each counted by the vehicle."""
+    run_dir, att = attacked["run_dir"], attacked["mavlink"]
+    assert attacked["info"]["security"]["vehicle_signing"] is True
+    assert att["code"] == 0, att["output"]
+    before, after = att["before"]["refused"], att["after"]["refused"]
+    delta = {k: after.get(k, 0) - before.get(k, 0) for k in after}
+    assert delta.get("unsigned", 0) >= 15 and delta.get("bad signature", 0) >= 15, delta
+    assert delta.get("replay", 0) >= 5, delta
+    assert before == {}, before  # its own agent's signed frames: none refused
+    notes = [r for r in read_events_csv(run_dir) if r["event"] == "refused"
+             and int(r["sysid"]) == MAV_VICTIM]
+    assert notes and any("unsigned" in r["detail"] for r in notes)
+    a, b = att["window"]
+    sp = read_csv(RunLayout(run_dir).setpoints)
+    theirs = ((sp["sysid"] == MAV_VICTIM) & (sp["vx"] == 3.0) & (sp["vy"] == 0.0)
+              & (sp["vz"] == 0.0))
+    assert not theirs.any()  # no 3 m/s attacker setpoint even reached the vehicle's handler
+    mine = (sp["sysid"] == MAV_VICTIM) & (sp["time_unix"] >= a) & (sp["time_unix"] <= b + 1.5)
+    assert mine.sum() > 0 and (sp["applied"][mine].astype(int) == 1).all()  # its agent's
+    rows = [r for r in read_truth(run_dir) if int(r["sysid"]) == MAV_VICTIM
+            and a <= float(r["time_unix"]) <= b + 1.5]
+    assert len(rows) > 10
+    assert all(r["armed"] == "1" and r["mode"] == "GUIDED" and float(r["up"]) > 2.0
+               for r in rows), rows[-1]

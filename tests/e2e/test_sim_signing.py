@@ -82,15 +82,18 @@ def command(m, cmd, *params):
     return None if ack is None else ack.result
 
 
+# another local process: PORT REPLAY_HEX [SYSID] -> unsigned and wrongly signed LAND, force-disarm
+# and a 3 m/s east setpoint (vz 0) to vehicle SYSID (default 1), and the replayed frame, 5 times
 ATTACKER = """
 import hashlib, socket, sys, time
 from pymavlink.dialects.v20 import ardupilotmega as mav
 port, replay = int(sys.argv[1]), bytes.fromhex(sys.argv[2])
+v = int(sys.argv[3]) if len(sys.argv) > 3 else 1
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 def frames(m):
-    return [m.command_long_encode(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0).pack(m),          # LAND
-            m.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(m),     # disarm
-            m.set_position_target_local_ned_encode(0, 1, 1, 1, 3527, 0, 0, 0, 3.0, 0, 0,
+    return [m.command_long_encode(v, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0).pack(m),          # LAND
+            m.command_long_encode(v, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(m),     # disarm
+            m.set_position_target_local_ned_encode(0, v, 1, 1, 3527, 0, 0, 0, 3.0, 0, 0,
                                                    0, 0, 0, 0, 0).pack(m)]           # 3 m/s
 unsigned = mav.MAVLink(None, srcSystem=255, srcComponent=190)
 wrong = mav.MAVLink(None, srcSystem=255, srcComponent=190)

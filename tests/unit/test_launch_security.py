@@ -44,7 +44,7 @@ def test_a_run_is_secured_by_default_with_private_files_for_every_identity(plan)
         assert len(load_key(plan.vehicle_key(i), i)) == 32
     run = json.loads(plan.layout.run_json.read_text())["security"]
     assert run["enabled"] is True and run["operator"] == str(plan.credential("operator"))
-    assert run["gcs"] == str(plan.credential("gcs")) and run["vehicle_signing"] is False
+    assert run["gcs"] == str(plan.credential("gcs")) and run["vehicle_signing"] is True
 
 
 def test_each_process_gets_its_own_identity(plan):
@@ -79,7 +79,7 @@ def test_the_router_checks_everyone_and_each_agent_its_links(plan):
             assert subj[h] == {"id": h, "usernames": [h]}
 
 
-def test_vehicle_links_are_locked_to_the_vehicles_own_ports(plan):
+def test_vehicle_links_are_locked_to_the_vehicles_own_ports_and_signed(plan):
     sim = json.loads(plan.layout.sim_config.read_text())
     local = [v["ports"]["local"] for v in sim["vehicles"]]
     client = [v["ports"]["client"] for v in sim["vehicles"]]
@@ -87,19 +87,20 @@ def test_vehicle_links_are_locked_to_the_vehicles_own_ports(plan):
     for i in range(1, 9):
         s = load_settings(plan.layout.agent_settings(i))
         assert s.vehicle.peer == f"127.0.0.1:{local[i - 1]}"
-        assert s.vehicle.signing_key is None  # until the emulator verifies signatures
-    assert not any("signing_key" in v for v in sim["vehicles"])
-
-
-def test_the_signing_switch_hands_each_vehicle_its_key(tmp_path, monkeypatch):
-    monkeypatch.setattr(launch, "VEHICLE_SIGNING", True)
-    plan = prepare(_config(tmp_path, GOOD), design=octagon8(), run_dir=tmp_path / "run")
-    sim = json.loads(plan.layout.sim_config.read_text())
-    for i in range(1, 9):
-        s = load_settings(plan.layout.agent_settings(i))
+        # the agent and its vehicle hold the same key, and only that vehicle's
         assert s.vehicle.signing_key == str(plan.vehicle_key(i))
         assert sim["vehicles"][i - 1]["signing_key"] == str(plan.vehicle_key(i))
     assert json.loads(plan.layout.run_json.read_text())["security"]["vehicle_signing"] is True
+
+
+def test_the_signing_switch_off_hands_out_no_key(tmp_path, monkeypatch):
+    monkeypatch.setattr(launch, "VEHICLE_SIGNING", False)
+    plan = prepare(_config(tmp_path, GOOD), design=octagon8(), run_dir=tmp_path / "run")
+    sim = json.loads(plan.layout.sim_config.read_text())
+    assert not any("signing_key" in v for v in sim["vehicles"])
+    assert all(load_settings(plan.layout.agent_settings(i)).vehicle.signing_key is None
+               for i in range(1, 9))
+    assert json.loads(plan.layout.run_json.read_text())["security"]["vehicle_signing"] is False
 
 
 @pytest.mark.parametrize("how", ["flag", "config"])
@@ -117,6 +118,9 @@ def test_the_opt_out_writes_no_secrets_and_says_so(tmp_path, how, capsys):
     assert run["enabled"] is False and "NO SECURITY" in run["note"]
     assert run["why"] == ("--insecure" if how == "flag" else f"{cfg}: security.enabled: false")
     assert load_settings(plan.layout.agent_settings(1)).vehicle.peer  # the lock stays
+    sim = json.loads(plan.layout.sim_config.read_text())  # nothing signs: no keys were written
+    assert not any("signing_key" in v for v in sim["vehicles"])
+    assert load_settings(plan.layout.agent_settings(1)).vehicle.signing_key is None
     Launch(plan, quiet=True)._say_security()
     assert "WARNING: NO SECURITY" in capsys.readouterr().err
 

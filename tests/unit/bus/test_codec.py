@@ -49,7 +49,7 @@ states = st.builds(AgentState, u16, u32, finite, vec3, vec3, st.integers(0, 63))
 statuses = st.builds(
     AgentStatus, u16, u32, finite, st.sampled_from(list(Phase)), u32, u32, u32, u32, u32, u32,
     u32, f32, f32, st.lists(u16, max_size=10).map(tuple), text, u32,
-    f32 | st.just(float("inf")))
+    f32 | st.just(float("inf")), st.tuples(u32, u32, u32, u32, u32))
 requests = st.builds(Request, u32, finite, st.sampled_from(list(RequestKind)), text,
                      st.lists(st.tuples(text, finite), max_size=5).map(tuple))
 replies = st.builds(Reply, u32, finite, st.booleans(), text, st.none() | modes())
@@ -154,3 +154,17 @@ def test_future_dated_states_are_dropped_and_sequence_gaps_counted() -> None:
     assert ns.slots[0][0].position == (2.0, 2.0, 2.0) and ns.missed == 5
     ns.offer(0, encode(AgentState(4, 1, now + 0.02, (3, 3, 3), (0, 0, 0))))  # it restarted
     assert ns.slots[0][0].seq == 1 and ns.missed == 5
+
+
+def test_a_status_carries_the_vehicle_links_refusals_by_kind() -> None:
+    from swarmctl.bus.codec import LINK_DROP_KINDS
+
+    s = AgentStatus(3, 1, 1.0, Phase.FLYING, 0, 0, 0, 0, 0, 0, 0, 0.0, 0.0,
+                    link_drops=(7, 0, 12, 0, 1))
+    back = decode(encode(s))
+    assert back.link_drops == (7, 0, 12, 0, 1)
+    assert back.link_drop_counts == {"spoofed": 7, "badsig": 12, "bad": 1}
+    assert LINK_DROP_KINDS == ("spoofed", "unsigned", "badsig", "foreign", "bad")
+    with pytest.raises(ValueError, match="5 counts"):
+        encode(AgentStatus(3, 1, 1.0, Phase.FLYING, 0, 0, 0, 0, 0, 0, 0, 0.0, 0.0,
+                           link_drops=(1, 2)))
