@@ -222,6 +222,21 @@ class RunPlan:
         return not self.insecure
 
     @property
+    def tls(self) -> bool:
+        """Every bus link runs mutual TLS (security.tls): the endpoints are tls/ ones."""
+        return self.secure and self.config.security.tls
+
+    @property
+    def scheme(self) -> str:
+        """The protocol of the endpoints the launcher picks (hub, the agents' mesh ports)."""
+        return "tls" if self.tls else "tcp"
+
+    @property
+    def tls_dir(self) -> Path:
+        """The run's CA and its identities' certificates (bus/tls.py), with security.tls."""
+        return (self.security_dir / "tls").resolve()
+
+    @property
     def security_dir(self) -> Path:
         return self.run_dir / "security"
 
@@ -245,11 +260,14 @@ def check_secure_bus(config: SwarmConfig) -> None:
             "each run's credentials for the router it starts, and an external router cannot "
             "check them; fix: remove bus.connect, or secure that router yourself "
             f"(docs/security.md) {off}")
-    if config.bus.hub and not config.bus.hub.startswith("tcp/"):
+    want = "tls/" if config.security.tls else "tcp/"
+    if config.bus.hub and not config.bus.hub.startswith(want):
         raise LaunchError(
-            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures a one-host "
-            "swarm on tcp/ endpoints with per-run user/password; fix: give a tcp/ hub; for TLS "
-            f"across hosts start the processes by hand (docs/security.md) {off}")
+            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures the swarm "
+            f"on {want} endpoints (per-run user/password"
+            + (", and mutual TLS with security.tls" if config.security.tls else
+               "; tls/ ones with `security: {tls: true}`")
+            + f"); fix: give a {want} hub (docs/security.md) {off}")
 
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
@@ -267,6 +285,9 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
                     else f"{config.source}: security.enabled: false")
     if not why_insecure:
         check_secure_bus(config)
+    elif config.security.tls:
+        raise LaunchError(f"{config.source}: security.tls: true needs the run's security, but "
+                          f"it is off ({why_insecure}); fix: drop security.tls, or run secured")
     mpath = Path(mission_path) if mission_path else config.mission
     # every file is checked before the design (which takes long for a big swarm) and before
     # anything is written
@@ -288,7 +309,8 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed, centres)
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
-    hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
+    scheme = "tls" if config.security.tls and not why_insecure else "tcp"
+    hub = config.bus.hub or f"{scheme}/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
     plan = RunPlan(config, mission, design, root, hub, homes, tuple(udp[:n]), duration,
@@ -371,14 +393,16 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     (agents start in id order), a later one's link is retried by Zenoh in the background."""
     from swarmctl.bus.config import BusConfig
 
-    ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
+    ep = lambda j: f"{plan.scheme}/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
     # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
     # state itself: one thread wake-up less per state); the link to the GCS falls back to the
-    # ordinary transport
+    # ordinary transport. Not over TLS: eclipse-zenoh 1.10's low-latency transport on a TLS
+    # link panics when the session closes ("handle should be set", zenoh-link-commons tls.rs),
+    # and the agent would exit with an error after landing.
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
-                     lowlatency=True)
+                     lowlatency=not plan.tls)
 
 
 def agent_nice(n: int) -> int:
@@ -482,8 +506,22 @@ def write_security(plan: RunPlan) -> None:
                               {r.id: r.neighbours for r in rows})
     topology = Topology.router_mesh(policy, mesh=plan.config.bus.mode == "peer")
     private_dir(plan.security_dir)
-    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True)
+    if plan.tls:
+        write_run_certificates(plan.tls_dir, policy.identities)
+    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True,
+                           tls_dir=plan.tls_dir if plan.tls else None)
     create_vehicle_keys(plan.security_dir / "mavlink", [r.id for r in rows], overwrite=True)
+
+
+def write_run_certificates(directory: Path, identities) -> None:
+    """With security.tls: a new CA for the run and a certificate per identity, for this host
+    (127.0.0.1, localhost), in `directory` (0700; keys 0600). Each credential file names the
+    directory, so every process's session runs mutual TLS with its own certificate."""
+    from swarmctl.bus import tls
+
+    tls.create_ca(directory, overwrite=True)
+    for ident in identities:
+        tls.issue(directory, ident, ("127.0.0.1", "localhost"), overwrite=True)
 
 
 def security_record(plan: RunPlan) -> dict[str, Any]:
@@ -496,7 +534,8 @@ def security_record(plan: RunPlan) -> dict[str, Any]:
                 "vehicle_signing": False, "vehicle_peer_lock": bool(plan.vehicle_ports)}
     return {"enabled": True, "dir": str(plan.security_dir.resolve()),
             "operator": str(plan.credential(OPERATOR)), "gcs": str(plan.credential(GCS)),
-            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports)}
+            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports),
+            "tls": plan.tls, **({"tls_dir": str(plan.tls_dir)} if plan.tls else {})}
 
 
 def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | None) -> None:
@@ -712,7 +751,8 @@ class Launch:
                     "see docs/security.md")
             self.say(note, stream=sys.stderr)
             return
-        self.say(f"security: bus authenticated, access policy at the router and the agents; "
+        self.say(f"security: bus authenticated{', mutual TLS' if rec['tls'] else ''}, access "
+                 "policy at the router and the agents; "
                  f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
                  "locked to their vehicles" + ("; MAVLink 2 signed (a key per vehicle)"
                                                if rec["vehicle_signing"] else

@@ -53,6 +53,7 @@ class Credentials:
     zid: str | None = None
     dictionary_file: Path | None = None
     acl: dict | None = None
+    tls_dir: Path | None = None  # its TLS directory (bus/tls.py), when the bus runs over TLS
 
     def __repr__(self) -> str:  # never print the password
         return (f"Credentials(identity={self.identity!r}, path='{self.path}', "
@@ -65,10 +66,13 @@ def new_zid() -> str:
 
 
 def create_run_credentials(directory: str | os.PathLike, policy: Policy, topology: Topology,
-                           overwrite: bool = False) -> dict[str, Path]:
+                           overwrite: bool = False, tls_dir: str | os.PathLike | None = None
+                           ) -> dict[str, Path]:
     """Write the credentials of every identity of ``policy``; returns identity -> its .json.
 
     Links are checked by user name (:func:`swarmctl.bus.policy.zenoh_acl` with usernames).
+    ``tls_dir``: the identities' TLS directory (bus/tls.py), named in every file (relative to
+    it when beside it), so each session also runs mutual TLS on its ``tls/`` endpoints.
     """
     d = private_dir(directory)
     passwords = {ident: secrets.token_urlsafe(32) for ident in policy.identities}
@@ -80,6 +84,8 @@ def create_run_credentials(directory: str | os.PathLike, policy: Policy, topolog
             entry: dict = {"format": FORMAT, "identity": ident, "user": ident,
                            "password": passwords[ident], "zid": zids.get(ident),
                            "dictionary_file": None, "access_control_file": None}
+            if tls_dir is not None:
+                entry["tls_dir"] = os.path.relpath(Path(tls_dir).resolve(), d.resolve())
             if ident in topology.accepts:
                 users = "".join(f"{u}:{passwords[u]}\n" for u in sorted(topology.accepts[ident]))
                 write_private(d / f"{ident}.users", users, overwrite)
@@ -152,7 +158,11 @@ def load_credentials(path: str | os.PathLike, identity: str | None = None) -> Cr
             raise _fail(who, acl_path, f"access control is not JSON ({exc})") from None
         if not isinstance(acl, dict) or acl.get("enabled") is not True:
             raise _fail(who, acl_path, "access control must be an object with enabled: true")
-    return Credentials(who, entry["user"], entry["password"], p, zid, dictionary, acl)
+    tls_dir = entry.get("tls_dir")
+    if tls_dir is not None and not isinstance(tls_dir, str):
+        raise _fail(who, p, f"field 'tls_dir' {tls_dir!r} must be a directory path")
+    return Credentials(who, entry["user"], entry["password"], p, zid, dictionary, acl,
+                       None if tls_dir is None else (p.parent / tls_dir).resolve())
 
 
 def _check_dictionary(text: str) -> None:

@@ -42,8 +42,11 @@ class SessionSecurity:
     def load(cls, identity: str, credentials: str | os.PathLike | None = None,
              tls_dir: str | os.PathLike | None = None, ca: str | os.PathLike | None = None,
              acl: dict | None = None) -> SessionSecurity:
-        """Load and check the files of ``identity`` (SecurityError naming file and fix)."""
+        """Load and check the files of ``identity`` (SecurityError naming file and fix); a
+        credential file that names a TLS directory (``tls_dir``) brings its TLS files too."""
         creds = load_credentials(credentials, identity) if credentials is not None else None
+        if tls_dir is None and creds is not None:
+            tls_dir = creds.tls_dir
         files = load_tls(tls_dir, identity, ca) if tls_dir is not None else None
         if creds is None and files is None:
             raise SecurityError(f"identity {identity!r}: give its credential file and/or its TLS "

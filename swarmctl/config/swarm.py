@@ -273,6 +273,9 @@ class Security:
     enabled: bool = setting(True, doc="per-run Zenoh credentials and access control; false "
                                       "(or `swarmctl run --insecure`): anyone who reaches the "
                                       "bus commands the swarm")
+    tls: bool = setting(False, doc="mutual TLS on every bus link as well (tls/ endpoints, as "
+                                   "across hosts): `swarmctl run` creates a per-run CA and a "
+                                   "certificate per identity in <run>/security/tls/")
 
 
 @settings

@@ -206,3 +206,38 @@ def test_a_direct_command_that_cannot_go_out_never_raises(tmp_path):
                        commander=SessionSecurity.load("gcs", files["gcs"]))
     assert client.may_command and client.broadcast(Command.LAND) is False
     assert "nothing accepts connections" in client.command_error and bus.puts == []
+
+
+def test_security_tls_puts_every_endpoint_on_tls_with_a_run_ca(tmp_path):
+    cfg = _config(tmp_path, GOOD)
+    with open(cfg, "a") as f:
+        f.write("security: {tls: true}\n")
+    plan = prepare(cfg, design=octagon8(), run_dir=tmp_path / "run")
+    assert plan.hub.startswith("tls/127.0.0.1:")
+    d = plan.run_dir / "security" / "tls"
+    assert _mode(d) == 0o700 and _mode(d / "ca.key") == 0o600
+    for ident in ("router", "gcs", "operator", *(f"agent-{i}" for i in range(1, 9))):
+        sec = SessionSecurity.load(ident, plan.credential(ident))  # the file names its TLS
+        assert sec.tls is not None and sec.tls.certificate == (d / f"{ident}.pem").resolve()
+        assert sec.credentials is not None and sec.acl is None  # password and ACL stay
+    for i in range(1, 9):
+        s = load_settings(plan.layout.agent_settings(i))
+        eps = s.bus.listen + s.bus.connect
+        assert eps and all(ep.startswith("tls/") for ep in eps), eps
+        assert s.bus.lowlatency is False  # zenoh 1.10 panics closing low-latency TLS links
+    rec = json.loads(plan.layout.run_json.read_text())["security"]
+    assert rec["tls"] is True and rec["tls_dir"] == str(d.resolve())
+
+
+def test_security_tls_without_security_or_with_a_tcp_hub_is_refused(tmp_path):
+    cfg = _config(tmp_path, GOOD)
+    with open(cfg, "a") as f:
+        f.write("security: {tls: true}\n")
+    with pytest.raises(LaunchError, match=r"security.tls: true needs the run's security.*"
+                                          r"--insecure.*fix: drop security.tls"):
+        prepare(cfg, design=octagon8(), run_dir=tmp_path / "run", insecure=True)
+    with open(cfg, "a") as f:
+        f.write("bus: {hub: tcp/127.0.0.1:7447}\n")
+    with pytest.raises(LaunchError, match=r"bus.hub: 'tcp/127.0.0.1:7447'.*fix: give a tls/ "):
+        prepare(cfg, design=octagon8(), run_dir=tmp_path / "run2")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "run2").exists()
