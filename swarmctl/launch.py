@@ -41,13 +41,13 @@ from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
-# MAVLink 2 signing of the agent-vehicle links. A secured run always writes one key per vehicle
-# (<run>/security/mavlink/vehicle-<i>.key); the launcher hands them to the agents
-# (`vehicle.signing_key`) and to the emulator (`signing_key` of each vehicle in sim.json) only
-# with this switch on, which needs an emulator that verifies and signs: a signing agent drops
-# every unsigned frame of its vehicle, so against an emulator that does not sign it would never
-# see its telemetry. Off until the emulator side of signing (sim/signing.py) is wired in.
-VEHICLE_SIGNING = False
+# MAVLink 2 signing of the agent-vehicle links, in every secured run: one key per vehicle
+# (<run>/security/mavlink/vehicle-<i>.key), handed to its agent (`vehicle.signing_key`) and to
+# the emulator (`signing_key` of each vehicle in sim.json), which then accepts only frames
+# signed with it and signs what it sends (sim/signing.py). A switch for one reason: flying
+# against an emulator or autopilot that does not sign, where a signing agent would drop every
+# unsigned frame of its vehicle and never see its telemetry.
+VEHICLE_SIGNING = True
 
 
 AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
@@ -222,6 +222,21 @@ class RunPlan:
         return not self.insecure
 
     @property
+    def tls(self) -> bool:
+        """Every bus link runs mutual TLS (security.tls): the endpoints are tls/ ones."""
+        return self.secure and self.config.security.tls
+
+    @property
+    def scheme(self) -> str:
+        """The protocol of the endpoints the launcher picks (hub, the agents' mesh ports)."""
+        return "tls" if self.tls else "tcp"
+
+    @property
+    def tls_dir(self) -> Path:
+        """The run's CA and its identities' certificates (bus/tls.py), with security.tls."""
+        return (self.security_dir / "tls").resolve()
+
+    @property
     def security_dir(self) -> Path:
         return self.run_dir / "security"
 
@@ -245,11 +260,14 @@ def check_secure_bus(config: SwarmConfig) -> None:
             "each run's credentials for the router it starts, and an external router cannot "
             "check them; fix: remove bus.connect, or secure that router yourself "
             f"(docs/security.md) {off}")
-    if config.bus.hub and not config.bus.hub.startswith("tcp/"):
+    want = "tls/" if config.security.tls else "tcp/"
+    if config.bus.hub and not config.bus.hub.startswith(want):
         raise LaunchError(
-            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures a one-host "
-            "swarm on tcp/ endpoints with per-run user/password; fix: give a tcp/ hub; for TLS "
-            f"across hosts start the processes by hand (docs/security.md) {off}")
+            f"{config.source}: bus.hub: {config.bus.hub!r}: `swarmctl run` secures the swarm "
+            f"on {want} endpoints (per-run user/password"
+            + (", and mutual TLS with security.tls" if config.security.tls else
+               "; tls/ ones with `security: {tls: true}`")
+            + f"); fix: give a {want} hub (docs/security.md) {off}")
 
 
 def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
@@ -267,6 +285,9 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
                     else f"{config.source}: security.enabled: false")
     if not why_insecure:
         check_secure_bus(config)
+    elif config.security.tls:
+        raise LaunchError(f"{config.source}: security.tls: true needs the run's security, but "
+                          f"it is off ({why_insecure}); fix: drop security.tls, or run secured")
     mpath = Path(mission_path) if mission_path else config.mission
     # every file is checked before the design (which takes long for a big swarm) and before
     # anything is written
@@ -288,7 +309,8 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed, centres)
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
-    hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
+    scheme = "tls" if config.security.tls and not why_insecure else "tcp"
+    hub = config.bus.hub or f"{scheme}/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
     plan = RunPlan(config, mission, design, root, hub, homes, tuple(udp[:n]), duration,
@@ -371,14 +393,16 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     (agents start in id order), a later one's link is retried by Zenoh in the background."""
     from swarmctl.bus.config import BusConfig
 
-    ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
+    ep = lambda j: f"{plan.scheme}/127.0.0.1:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
     # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
     # state itself: one thread wake-up less per state); the link to the GCS falls back to the
-    # ordinary transport
+    # ordinary transport. Not over TLS: eclipse-zenoh 1.10's low-latency transport on a TLS
+    # link panics when the session closes ("handle should be set", zenoh-link-commons tls.rs),
+    # and the agent would exit with an error after landing.
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
-                     lowlatency=True)
+                     lowlatency=not plan.tls)
 
 
 def agent_nice(n: int) -> int:
@@ -482,8 +506,22 @@ def write_security(plan: RunPlan) -> None:
                               {r.id: r.neighbours for r in rows})
     topology = Topology.router_mesh(policy, mesh=plan.config.bus.mode == "peer")
     private_dir(plan.security_dir)
-    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True)
+    if plan.tls:
+        write_run_certificates(plan.tls_dir, policy.identities)
+    create_run_credentials(plan.security_dir / "zenoh", policy, topology, overwrite=True,
+                           tls_dir=plan.tls_dir if plan.tls else None)
     create_vehicle_keys(plan.security_dir / "mavlink", [r.id for r in rows], overwrite=True)
+
+
+def write_run_certificates(directory: Path, identities) -> None:
+    """With security.tls: a new CA for the run and a certificate per identity, for this host
+    (127.0.0.1, localhost), in `directory` (0700; keys 0600). Each credential file names the
+    directory, so every process's session runs mutual TLS with its own certificate."""
+    from swarmctl.bus import tls
+
+    tls.create_ca(directory, overwrite=True)
+    for ident in identities:
+        tls.issue(directory, ident, ("127.0.0.1", "localhost"), overwrite=True)
 
 
 def security_record(plan: RunPlan) -> dict[str, Any]:
@@ -496,7 +534,8 @@ def security_record(plan: RunPlan) -> dict[str, Any]:
                 "vehicle_signing": False, "vehicle_peer_lock": bool(plan.vehicle_ports)}
     return {"enabled": True, "dir": str(plan.security_dir.resolve()),
             "operator": str(plan.credential(OPERATOR)), "gcs": str(plan.credential(GCS)),
-            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports)}
+            "vehicle_signing": VEHICLE_SIGNING, "vehicle_peer_lock": bool(plan.vehicle_ports),
+            "tls": plan.tls, **({"tls_dir": str(plan.tls_dir)} if plan.tls else {})}
 
 
 def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | None) -> None:
@@ -557,9 +596,17 @@ class Launch:
         self.sup = Supervisor(self.plan.layout.logs)
         self._signalled: str | None = None
 
-    def say(self, text: str) -> None:
-        if not self.quiet:
-            print(text, flush=True)
+    def say(self, text: str, stream=None) -> None:
+        """A progress line on stdout (or `stream`). A terminal that hung up (closed: every write
+        fails) must not stop the launcher from landing the swarm: from then on its output goes
+        to <run>/logs/launcher.log."""
+        if self.quiet and stream is None:
+            return
+        try:
+            print(text, file=stream or sys.stdout, flush=True)
+        except OSError:
+            output_to_file(self.plan.layout.logs / "launcher.log")
+            print(text, file=stream or sys.stdout, flush=True)
 
     def _on_signal(self, signum, _frame) -> None:
         self._signalled = signal.Signals(signum).name
@@ -702,13 +749,14 @@ class Launch:
         if not rec["enabled"]:
             note = (f"launcher: WARNING: {rec['note']} (security off: {rec['why']}); "
                     "see docs/security.md")
-            print(note, file=sys.stderr, flush=True)
+            self.say(note, stream=sys.stderr)
             return
-        self.say(f"security: bus authenticated, access policy at the router and the agents; "
+        self.say(f"security: bus authenticated{', mutual TLS' if rec['tls'] else ''}, access "
+                 "policy at the router and the agents; "
                  f"credentials in {rec['dir']} (operator: {rec['operator']}); vehicle links "
-                 "locked to their vehicles" + ("; signed" if rec["vehicle_signing"] else
-                                               " (MAVLink signing off: the emulator does not "
-                                               "verify signatures yet)"))
+                 "locked to their vehicles" + ("; MAVLink 2 signed (a key per vehicle)"
+                                               if rec["vehicle_signing"] else
+                                               " (MAVLink signing off: VEHICLE_SIGNING)"))
 
     def _open_client(self):
         """The launcher's session: the operator's (status, requests to the GCS), and it holds
@@ -910,6 +958,19 @@ class Launch:
         if left:
             self.say(f"launcher: {len(left)} agent(s) still flying after {self.land_timeout:g} s "
                      f"({', '.join(left)}); stopping them")
+
+
+def output_to_file(path: Path) -> None:
+    """Point this process's stdout and stderr (file descriptors 1 and 2: also what the
+    interpreter writes at exit and any traceback) at `path`, appended to; for a process whose
+    terminal has gone."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    for target in (1, 2):
+        os.dup2(fd, target)
+    os.close(fd)
+    os.write(2, f"launcher: the terminal hung up; output continues here ({time.ctime()})\n"
+             .encode())
 
 
 def _tail(path: Path, lines: int = 3) -> str:
