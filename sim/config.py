@@ -80,14 +80,28 @@ class Faults:
         return bool(self.loss_in or self.loss_out or self.latency or self.jitter)
 
 
+def _ipv4(text: str) -> None:
+    import ipaddress
+
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        raise invalid("", f"{text!r} is not an IPv4 address", "write e.g. 10.0.0.2") from None
+
+
 @settings
 class Ports:
-    """One vehicle's UDP ports on 127.0.0.1."""
+    """One vehicle's UDP ports (on 127.0.0.1 unless ``client_host``/``host`` say otherwise: a
+    vehicle and its companion computer on different hosts)."""
 
     client: int = setting(ge=0, le=65535, doc="the vehicle sends to its companion client here")
     gcs: int = setting(ge=0, le=65535, doc="the vehicle also sends to a GCS here (0: no GCS link)")
     local: int = setting(ge=0, le=65535, doc="the vehicle's offboard socket (0: any free port)")
     gcs_local: int = setting(ge=0, le=65535, doc="the vehicle's GCS socket (0: any free port)")
+    client_host: str = setting("127.0.0.1", check=_ipv4,
+                               doc="the companion client's IPv4 address (offboard link)")
+    host: str = setting("127.0.0.1", check=_ipv4,
+                        doc="the IPv4 address the vehicle's offboard socket binds")
 
     def __post_init__(self) -> None:
         if self.client == 0:

@@ -1,4 +1,5 @@
-"""One vehicle's UDP endpoint on 127.0.0.1: binds its own port, sends to a fixed remote port.
+"""One vehicle's UDP endpoint (on 127.0.0.1 by default): binds its own port, sends to a fixed
+remote address and port.
 
 Like PX4 SITL, the vehicle binds a local port and sends to the client's port, so a client listens
 with `udpin:127.0.0.1:<client port>` (pymavlink/MAVProxy) or `udpin://127.0.0.1:<port>` (MAVSDK)
@@ -100,10 +101,11 @@ class Endpoint:
     """The socket of one vehicle on one link (offboard or GCS)."""
 
     def __init__(self, sysid: int, link: str, local_port: int, remote_port: int, faults: Faults,
-                 rng, delays: DelayQueue, tlog=None) -> None:
+                 rng, delays: DelayQueue, tlog=None, host: str = "127.0.0.1",
+                 remote_host: str = "127.0.0.1") -> None:
         self.sysid = sysid
         self.link = link
-        self.remote = ("127.0.0.1", remote_port)
+        self.remote = (remote_host, remote_port)
         self.peers: list[tuple[str, int]] = [self.remote]
         self.faults = faults
         self.rng = rng
@@ -125,15 +127,15 @@ class Endpoint:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # no SO_REUSEADDR: a port that anyone (even a pymavlink udpin socket) holds is a collision
         try:
-            self.sock.bind(("127.0.0.1", local_port))
+            self.sock.bind((host, local_port))
         except OSError as exc:
             self.sock.close()
             if exc.errno == errno.EADDRINUSE:
                 raise SimError(
-                    f"vehicle {sysid}: {link} link port 127.0.0.1:{local_port} is already in use "
+                    f"vehicle {sysid}: {link} link port {host}:{local_port} is already in use "
                     "(another emulator or client?); stop it, or move the layout with --base-port/"
                     "--local-base/--gcs-local-base or the vehicle's ports in the config") from None
-            raise SimError(f"vehicle {sysid}: cannot bind 127.0.0.1:{local_port}: {exc.strerror}; "
+            raise SimError(f"vehicle {sysid}: cannot bind {host}:{local_port}: {exc.strerror}; "
                            "choose another port") from None
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)

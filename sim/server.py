@@ -193,7 +193,8 @@ class Emulator:
             for row, v in enumerate(self.cfg.vehicles):
                 tlog = self.records.tlog(v.sysid) if self.cfg.tlog else None
                 ep = Endpoint(v.sysid, "offboard", v.ports.local, v.ports.client, v.faults,
-                              self.rng, self.delays, tlog)
+                              self.rng, self.delays, tlog, host=v.ports.host,
+                              remote_host=v.ports.client_host)
                 ep.row, ep.link_index = row, 0
                 self.endpoints[0][row] = ep
                 self.selector.register(ep.sock, selectors.EVENT_READ, ep)
@@ -225,8 +226,8 @@ class Emulator:
             lat, lon, alt = self.cfg.origin.to_global(*v.home)
             vehicles.append({
                 "sysid": v.sysid, "compid": 1,
-                "url": f"udpin:127.0.0.1:{v.ports.client}",
-                "mavsdk_url": f"udpin://127.0.0.1:{v.ports.client}",
+                "url": f"udpin:{v.ports.client_host}:{v.ports.client}",
+                "mavsdk_url": f"udpin://{v.ports.client_host}:{v.ports.client}",
                 "client_port": v.ports.client,
                 "vehicle_port": off.local_port,
                 "gcs_url": f"udpin:127.0.0.1:{v.ports.gcs}" if gcs else None,

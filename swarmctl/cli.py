@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gcs": ("swarmctl.commands.gcs", "run the ground station process"),
     "router": ("swarmctl.commands.router", "run the swarm's Zenoh router process"),
     "run": ("swarmctl.commands.run", "launch emulator, GCS and agents of a swarm"),
+    "prepare": ("swarmctl.commands.prepare", "one bundle per host of a multi-host swarm"),
     "demo": ("swarmctl.commands.demo", "fly the paper's 8-agent demo mission and plot it"),
     "mode": ("swarmctl.commands.mode", "ask the ground station to switch the swarm's mode"),
     "status": ("swarmctl.commands.status", "live table of the running swarm"),

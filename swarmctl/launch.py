@@ -202,6 +202,13 @@ class RunPlan:
     realtime: int = 0  # agents' SCHED_RR priority in flight (the emulator's is one above); 0 = off
     vehicle_ports: tuple[int, ...] = ()  # vehicle i sends from (binds) vehicle_ports[i-1]
     insecure: str = ""  # why the bus runs without security ("" = secured, the default)
+    # across hosts (swarmctl/deploy.py): per agent, its address on the swarm network (mesh
+    # listener), where its vehicle link listens, the vehicle's address (the only sender the
+    # link accepts; None: any) and a URL that replaces udpin:LINK_HOST:PORT; () = 127.0.0.1
+    mesh_hosts: tuple[str, ...] = ()
+    link_hosts: tuple[str, ...] = ()
+    vehicle_hosts: tuple[str | None, ...] = ()
+    vehicle_urls: tuple[str | None, ...] = ()
 
     @property
     def n(self) -> int:
@@ -233,6 +240,23 @@ class RunPlan:
         """Vehicle i's MAVLink signing key file (link/signing.py writes it there)."""
         return (self.security_dir / "mavlink" / f"vehicle-{i}.key").resolve()
 
+    def mesh_host(self, i: int) -> str:
+        return self.mesh_hosts[i - 1] if self.mesh_hosts else "127.0.0.1"
+
+    def link_host(self, i: int) -> str:
+        return self.link_hosts[i - 1] if self.link_hosts else "127.0.0.1"
+
+    def vehicle_url(self, i: int) -> str:
+        url = self.vehicle_urls[i - 1] if self.vehicle_urls else None
+        return url or f"udpin:{self.link_host(i)}:{self.ports[i - 1]}"
+
+    def vehicle_peer(self, i: int) -> str | None:
+        """The only address agent i's link accepts frames from (docs/security.md)."""
+        if not self.vehicle_ports or (self.vehicle_urls and self.vehicle_urls[i - 1]):
+            return None  # a URL of the user's own names its vehicle
+        host = self.vehicle_hosts[i - 1] if self.vehicle_hosts else "127.0.0.1"
+        return None if host is None else f"{host}:{self.vehicle_ports[i - 1]}"
+
 
 def check_secure_bus(config: SwarmConfig) -> None:
     """Refuse a bus the launcher cannot secure: it gives its per-run credentials to the router
@@ -252,13 +276,26 @@ def check_secure_bus(config: SwarmConfig) -> None:
             f"across hosts start the processes by hand (docs/security.md) {off}")
 
 
-def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
-            mode: str | None = None, duration: float | None = None,
-            run_dir: str | Path | None = None, design: Design | None = None,
-            runs_base: str | Path = "runs", realtime: str = "auto",
-            insecure: bool = False, avoid: bool | None = None) -> RunPlan:
-    """``insecure``: no authentication nor access control on the bus (`--insecure`), as the
-    config's ``security: {enabled: false}``; ``avoid``: overrides the config's safety.avoid
+@dataclass(frozen=True)
+class RunInputs:
+    """A run's checked inputs, before any port is chosen or file written (`check_inputs`)."""
+
+    config: SwarmConfig
+    mission: Mission
+    design: Design
+    homes: np.ndarray  # (n, 2) east, north
+    insecure: str  # why the bus runs without security ("" = secured)
+    mission_file: Path | None  # the mission file to copy into the run (None: built in)
+
+
+def check_inputs(config_path: str | Path, *, mission_path: str | Path | None = None,
+                 mode: str | None = None, duration: float | None = None,
+                 design: Design | None = None, insecure: bool = False,
+                 avoid: bool | None = None) -> RunInputs:
+    """Everything that can fail before anything is written: the config, the mission against
+    the design, the control period, the secured bus, the take-off points. ``insecure``: no
+    authentication nor access control on the bus (`--insecure`), as the config's
+    ``security: {enabled: false}``; ``avoid``: overrides the config's safety.avoid
     (`--no-avoid`)."""
     config = load_swarm(config_path)
     if avoid is not None:
@@ -286,15 +323,29 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     ref = np.asarray(design.reference, dtype=float)
     centres = config.scale * (ref - ref.mean(axis=0)) if sc.around_shape else None
     homes = scatter_homes(n, sc.radius, sc.min_separation, sc.seed, centres)
+    return RunInputs(config, mission, design, homes, why_insecure,
+                     mpath if mode is None else None)
+
+
+def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
+            mode: str | None = None, duration: float | None = None,
+            run_dir: str | Path | None = None, design: Design | None = None,
+            runs_base: str | Path = "runs", realtime: str = "auto",
+            insecure: bool = False, avoid: bool | None = None) -> RunPlan:
+    """Check the inputs (`check_inputs`), pick free loopback ports and write the run
+    directory."""
+    inp = check_inputs(config_path, mission_path=mission_path, mode=mode, duration=duration,
+                       design=design, insecure=insecure, avoid=avoid)
+    config, n = inp.config, inp.design.n
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
     hub = config.bus.hub or f"tcp/127.0.0.1:{free_tcp_port()}"
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
-    plan = RunPlan(config, mission, design, root, hub, homes, tuple(udp[:n]), duration,
-                   bus_ports, agent_realtime(realtime, n, config.control.rate_hz),
-                   tuple(udp[n:]), why_insecure)
-    write_run_dir(plan, config_path, mpath if mode is None else None)
+    plan = RunPlan(config, inp.mission, inp.design, root, hub, inp.homes, tuple(udp[:n]),
+                   duration, bus_ports, agent_realtime(realtime, n, config.control.rate_hz),
+                   tuple(udp[n:]), inp.insecure)
+    write_run_dir(plan, config_path, inp.mission_file)
     return plan
 
 
@@ -315,7 +366,7 @@ def agent_settings(plan: RunPlan, i: int):
     from swarmctl.bus.policy import agent_identity
 
     # the vehicle's own port: the only sender its link accepts (docs/security.md)
-    peer = f"127.0.0.1:{plan.vehicle_ports[i - 1]}" if plan.vehicle_ports else None
+    peer = plan.vehicle_peer(i)
     key = str(plan.vehicle_key(i)) if plan.secure and VEHICLE_SIGNING else None
     sf = cfg.safety
     avoidance = Avoidance(
@@ -327,7 +378,7 @@ def agent_settings(plan: RunPlan, i: int):
     return AgentSettings(
         swarm=cfg.name, row=row, h=h, dimension=m, control_period=1.0 / c.rate_hz,
         # One emulator process serves every vehicle: on a loaded host its ACKs slow with N.
-        vehicle=VehicleConfig(url=f"udpin:127.0.0.1:{plan.ports[i - 1]}", flavour=v.flavour,
+        vehicle=VehicleConfig(url=plan.vehicle_url(i), flavour=v.flavour,
                               sysid=i, heartbeat_timeout=10.0 + 0.2 * plan.n,
                               command_timeout=3.0 + 0.05 * plan.n, peer=peer, signing_key=key),
         bus=bus,
@@ -371,7 +422,7 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     (agents start in id order), a later one's link is retried by Zenoh in the background."""
     from swarmctl.bus.config import BusConfig
 
-    ep = lambda j: f"tcp/127.0.0.1:{plan.bus_ports[j - 1]}"
+    ep = lambda j: f"tcp/{plan.mesh_host(j)}:{plan.bus_ports[j - 1]}"
     lower = tuple(ep(j) for j in neighbours if j < i)
     # agent-agent links on Zenoh's low-latency transport (the publishing thread writes the
     # state itself: one thread wake-up less per state); the link to the GCS falls back to the
@@ -438,6 +489,10 @@ def sim_config(plan: RunPlan) -> dict[str, Any]:
             "ports": {"client": plan.ports[i]}}
         if plan.vehicle_ports:  # its own port, fixed: the agent's link accepts only that one
             entry["ports"]["local"] = plan.vehicle_ports[i]
+        if plan.link_hosts:  # across hosts: the companion's address, the vehicle's own
+            link = plan.link_host(i + 1)  # a link on every address: send to the companion's
+            entry["ports"]["client_host"] = plan.mesh_host(i + 1) if link == "0.0.0.0" else link
+            entry["ports"]["host"] = plan.vehicle_hosts[i] or "0.0.0.0"
         if plan.secure and VEHICLE_SIGNING:
             entry["signing_key"] = str(plan.vehicle_key(i + 1))
         vehicles.append(entry)
@@ -503,9 +558,9 @@ def write_run_dir(plan: RunPlan, config_path: str | Path, mission_path: Path | N
     lay = plan.layout
     lay.agents.mkdir(parents=True, exist_ok=True)
     lay.logs.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(config_path, plan.run_dir / "swarm.yaml")
-    if mission_path is not None:
-        shutil.copyfile(mission_path, plan.run_dir / "mission.yaml")
+    for src, name in ((config_path, "swarm.yaml"), (mission_path, "mission.yaml")):
+        if src is not None and Path(src).resolve() != (plan.run_dir / name).resolve():
+            shutil.copyfile(src, plan.run_dir / name)
     lay.design.write_text(json.dumps(plan.design.to_json(), indent=1) + "\n")
     lay.sim_config.write_text(json.dumps(sim_config(plan), indent=1) + "\n")
     if plan.secure:
