@@ -187,7 +187,10 @@ def _companion_bundle(plan: RunPlan, c: Companion, root: Path) -> Path:
             for f in sorted(zenoh.glob(f"{ident}.*")):
                 _copy_private(f, root / "security" / "zenoh")
             s = replace(s, credentials=f"security/zenoh/{ident}.json")
-        s = replace(s, run_dir=RECORDS)
+        # the ordinary transport on links between hosts: on the low-latency one a put writes
+        # the socket on the control loop's thread, and a cut link (full TCP buffer) blocks the
+        # loop until TCP gives up, minutes later; the ordinary one queues and drops
+        s = replace(s, run_dir=RECORDS, bus=replace(s.bus, lowlatency=False))
         s.write(root / f"agent-{i}.json")
         key = plan.vehicle_key(i)
         if key.is_file():

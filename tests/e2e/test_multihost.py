@@ -15,6 +15,7 @@ with the system's reason, where unprivileged namespaces are refused.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -50,9 +51,14 @@ on_agent_lost: land
 phases:
   - {action: takeoff, timeout: 60}
   - {name: form, mode: form, until: {converged: 0.02}, timeout: 40}
-  - {name: consensus, mode: consensus, params: {rate: 0.08}, until: {elapsed: 5}}
+  - {name: escort, mode: escort, params: {agent: 2, omega: 0.1}, until: {elapsed: 45}}
   - action: land
 """
+# The agents hold after 2 s without the GCS and land after 10 s; the GCS calls an agent lost
+# after 12 s without its status (status_hz 0.5: 6 statuses) or once its liveliness token is
+# gone (the router's lease, 10 s): a 4 s cut of the ground's link (TCP resends after it within
+# ~2 s more) holds the agents and loses nobody.
+GROUND_CUT = 4.0
 
 
 def _inputs(d: Path) -> Path:
@@ -61,6 +67,9 @@ def _inputs(d: Path) -> Path:
     cfg = (ROOT / "configs/demo8.yaml").read_text()
     cfg = cfg.replace("formation: paper8.yaml", f"formation: {ROOT}/configs/paper8.yaml")
     cfg = cfg.replace("mission: missions/demo.yaml", "mission: mission.yaml")
+    assert "  status_hz: 2\n" in cfg
+    cfg = cfg.replace("  status_hz: 2\n", "  status_hz: 0.5\n")
+    cfg += "failsafe: {gcs_lost_after: 2, gcs_land_after: 10}\n"
     (d / "swarm.yaml").write_text(cfg)
     return d / "swarm.yaml"
 
@@ -110,7 +119,7 @@ def _fly(net: Network, d: Path, during=None) -> dict:
                         "--hosts", str(d / "hosts.yaml"), "--out", str(out)],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
-    env = {**small_runtime_env(), "PYTHONPATH": str(ROOT),
+    env = {**os.environ, **small_runtime_env(), "PYTHONPATH": str(ROOT),
            "SWARMCTL": f"{sys.executable} -m swarmctl"}
     procs: dict[str, subprocess.Popen] = {}
 
@@ -153,12 +162,53 @@ def _separation(out: Path) -> dict:
     return json.loads((out / "vehicles/records/separation.json").read_text())
 
 
+def _wait_for(what: str, check, timeout: float, procs) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        for name, p in procs.items():
+            assert p.poll() is None, f"{name} exited {p.returncode} waiting for {what}"
+        assert time.monotonic() < deadline, f"no {what} within {timeout:g} s"
+        time.sleep(0.1)
+
+
+def _agent_log(out: Path, i: int) -> str:
+    comp = "comp-a" if i <= 4 else "comp-b"
+    try:
+        return (out / comp / "records" / f"agent-{i}.log").read_text()
+    except OSError:
+        return ""
+
+
+def _partitions(net: Network, ground: Path, procs, marks: dict) -> None:
+    """In the escort phase: cut the ground's link for GROUND_CUT s, then, once the GCS is
+    heard again, cut comp-b's link until the GCS has landed the rest and comp-b's agents
+    landed on their own failsafe."""
+    out = ground.parent
+    _wait_for("escort phase", lambda: "escort" in _phases(ground), 90, procs)
+    time.sleep(2.0)
+    marks["ground_down"] = time.time()
+    net.set_link("ground", "sw0", up=False)
+    time.sleep(GROUND_CUT)
+    net.set_link("ground", "sw0", up=True)
+    marks["ground_up"] = time.time()
+    _wait_for("GCS heard again by every agent", lambda: all(
+        "ground station heard again" in _agent_log(out, i) for i in range(1, 9)), 20, procs)
+    time.sleep(3.0)
+    marks["comp_b_down"] = time.time()
+    net.set_link("comp-b", "sw0", up=False)
+    _wait_for("the GCS's abort", lambda: "abort-land" in _phases(ground), 40, procs)
+    _wait_for("comp-b's agents landed", lambda: all(
+        "landed" in _agent_log(out, i) for i in range(5, 9)), 40, procs)
+    net.set_link("comp-b", "sw0", up=True)
+    marks["comp_b_up"] = time.time()
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     d = tmp_path_factory.mktemp("multihost")
     net = _network()
     try:
-        yield _fly(net, d)
+        yield _fly(net, d, during=_partitions)
     finally:
         net.close()
 
@@ -168,12 +218,12 @@ def test_bundles_fly_the_mission_across_hosts_and_land(flight):
     assert flight["gcs_code"] == 0, flight["logs"]["ground"][-3000:]
     assert vehicles_left_flying(out / "vehicles/records") == {}
     phases = _phases(ground)
-    assert {"takeoff", "form", "consensus", "land"} <= set(phases), phases
-    [form] = [e for e in read_events(ground, "phase") if e.get("phase") == "consensus"]
+    assert {"takeoff", "form", "escort"} <= set(phases), phases
+    [form] = [e for e in read_events(ground, "phase") if e.get("phase") == "escort"]
     assert "shape converged" in form["reason"]
     design = json.loads((ground / "design.json").read_text())
     tr = _truth(out)
-    k = np.searchsorted(tr.times, phases["consensus"])
+    k = np.searchsorted(tr.times, phases["escort"])
     err = shape_error(np.asarray(design["reference"]), tr.positions[k, :, :2])
     assert err <= 0.03, err  # truth at the switch (the GCS's bus view said <= 0.02)
     assert _separation(out)["collisions"] == 0
@@ -191,3 +241,108 @@ def test_each_agent_ran_from_its_own_bundle_over_the_hosts_links(flight):
     ready = json.loads((out / "ground/router-ready.json").read_text())
     assert ready["listen"] == ["tcp/10.77.0.1:7447"] and ready["identity"] == "router"
     assert not (out / "ground/agents").exists()
+
+
+def _log_times(text: str, needle: str) -> list[float]:
+    """Wall-clock times of the agent log lines that contain `needle`."""
+    from datetime import UTC, datetime
+
+    out = []
+    for line in text.splitlines():
+        if needle in line:
+            stamp = datetime.strptime(line.split(" ", 1)[0], "%Y-%m-%dT%H:%M:%S.%fZ")
+            out.append(stamp.replace(tzinfo=UTC).timestamp())
+    return out
+
+
+def _first_after(times: list[float], t: float) -> float | None:
+    later = [x for x in times if x >= t]
+    return min(later) if later else None
+
+
+def _speeds(out: Path):
+    tr = _truth(out)
+    return tr.times, np.linalg.norm(tr.velocities[:, :, :2], axis=2)
+
+
+def _report(flight, name: str, values: dict) -> None:
+    """The measured times, printed (pytest -s) and kept beside the bundles."""
+    line = f"{name}: " + ", ".join(f"{k} {v}" for k, v in values.items())
+    print(line)
+    with open(flight["out"].parent / "partition-times.txt", "a") as f:
+        f.write(line + "\n")
+
+
+def test_ground_cut_the_agents_hold_among_themselves_and_resume_under_the_gcs(flight):
+    out, m = flight["out"], flight["marks"]
+    down, up, cut2 = m["ground_down"], m["ground_up"], m["comp_b_down"]
+    holds, resumed = [], []
+    for i in range(1, 9):
+        log = _agent_log(out, i)
+        # the GCS re-publishes its mode every second: silence > 2 s is 1-2 s after the cut
+        hold = _first_after(_log_times(log, "no ground station heard for"), down)
+        assert hold is not None and down + 0.5 < hold < up + 0.5, (i, hold, down, up)
+        again = _first_after(_log_times(log, "ground station heard again"), hold)
+        assert again is not None and again < cut2, (i, again)
+        # the neighbour mesh does not need the ground: no neighbour went stale, nobody landed
+        stale = [t for t in _log_times(log, "stale neighbours") if down <= t < cut2]
+        assert stale == [], (i, stale)
+        assert not [t for t in _log_times(log, "landing") if t < cut2], i
+        holds.append(hold - down)
+        resumed.append(again - up)
+    lost = [e for e in read_events(flight["ground"], "lost") if e["t"] < cut2]
+    assert lost == [], lost  # the GCS lost nobody: it resumed control of the whole swarm
+    t, speed = _speeds(out)
+    held = (t > down + max(holds) + 1.0) & (t < up)
+    assert held.any() and speed[held].max() < 0.25, speed[held].max()
+    flying = (t > up + max(resumed) + 2.0) & (t < cut2)
+    assert flying.any() and np.median(speed[flying].max(axis=1)) > 0.2  # escort flown again
+    _report(flight, "ground link cut", {
+        "cut -> hold (s) min/median/max": "/".join(f"{f(holds):.2f}" for f in (min, np.median,
+                                                                                max)),
+        "restored -> GCS heard again (s) min/max": f"{min(resumed):.2f}/{max(resumed):.2f}",
+        "cut length (s)": f"{up - down:.1f}"})
+
+
+def test_companion_cut_its_neighbours_go_stale_and_the_gcs_lands_the_rest(flight):
+    out, ground, m = flight["out"], flight["ground"], flight["marks"]
+    cut = m["comp_b_down"]
+    stale = []
+    for i in range(1, 5):  # every agent of comp-a has a neighbour on comp-b
+        log = _agent_log(out, i)
+        t = _first_after(_log_times(log, "stale neighbours"), cut)
+        assert t is not None and t - cut < 3.0, (i, t)
+        stale.append(t - cut)
+        assert _first_after(_log_times(log, "landing at"), cut) is not None, i
+    lost = {e["agent"]: e["t"] for e in read_events(ground, "lost") if e["t"] >= cut}
+    # the first lost agent aborts the mission; once landing, the GCS counts no more losses
+    assert lost and set(lost) <= {5, 6, 7, 8}, lost
+    [abort] = [e for e in read_events(ground, "phase") if e.get("phase") == "abort-land"]
+    assert "lost" in abort["reason"] and abort["t"] > cut
+    own = []
+    for i in range(5, 9):  # cut off from the GCS: hold, then land on their own failsafe
+        log = _agent_log(out, i)
+        hold = _first_after(_log_times(log, "no ground station heard for"), cut)
+        land = _first_after(_log_times(log, "(gcs_land_after 10 s): landing"), cut)
+        assert hold is not None and land is not None and hold < land, (i, hold, land)
+        own.append(land - cut)
+    a_land = [_first_after(_log_times(_agent_log(out, i), "landing at"), cut) - cut
+              for i in range(1, 5)]
+    _report(flight, "companion link cut", {
+        "cut -> neighbours stale (s) max": f"{max(stale):.2f}",
+        "cut -> GCS lost (s) min/max": f"{min(lost.values()) - cut:.2f}/"
+                                       f"{max(lost.values()) - cut:.2f}",
+        "cut -> GCS abort to land (s)": f"{abort['t'] - cut:.2f}",
+        "cut -> comp-a agents landing (s) max": f"{max(a_land):.2f}",
+        "cut -> comp-b agents landing on their own (s) min/max": f"{min(own):.2f}/{max(own):.2f}"})
+
+
+def test_truth_shows_no_pair_under_the_separation_limit(flight):
+    out = flight["out"]
+    sep = _separation(out)
+    assert sep["collisions"] == 0 and sep["near_misses"] == 0, sep
+    tr = _truth(out)
+    p = tr.positions
+    d = np.linalg.norm(p[:, :, None] - p[:, None], axis=3)
+    d[:, np.arange(8), np.arange(8)] = np.inf
+    assert np.nanmin(d) > sep["warn_distance"], np.nanmin(d)

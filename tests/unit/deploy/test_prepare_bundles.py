@@ -58,6 +58,7 @@ def test_each_companion_holds_its_agents_settings_and_only_their_credentials(bun
             assert s.bus.mode == "peer" and s.bus.listen == (f"tcp/{b.name and _addr(name)}:"
                                                               f"{7450 + i}",)
             assert s.bus.connect[0] == "tcp/10.77.0.1:7447"
+            assert not s.bus.lowlatency  # a cut link must not block the control loop
             for j in s.row.neighbours:  # lower neighbours at their own host's address
                 if j < i:
                     assert f"tcp/{_addr('comp-a' if j <= 4 else 'comp-b')}:{7450 + j}" \
