@@ -53,6 +53,7 @@ from swarmctl.bus.codec import (
 from swarmctl.bus.config import BusConfig
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.session import open_bus
+from swarmctl.clockwatch import ClockWatch
 from swarmctl.config.swarm import Mission, SwarmConfig
 from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
@@ -100,6 +101,7 @@ class AgentView:
     stale_reported: frozenset[int] = frozenset()
     vehicle_lost_since: float | None = None
     was_airborne: bool = False
+    clock: ClockWatch | None = None  # its clock's offset from the GCS's (its statuses' stamps)
 
 
 @dataclass
@@ -289,6 +291,26 @@ class GroundStation:
         view.status, view.status_rx = s, time.time()
         view.was_airborne |= s.phase in AIRBORNE_PHASES
         self.recorder.status(s)
+        self._watch_clock(view, s.t, view.status_rx)
+
+    def _watch_clock(self, view: AgentView, t: float, rx: float) -> None:
+        """Report an agent whose clock is off by more than the activation margin: it switches
+        modes that much early or late, or after the activation time (swarmctl/clockwatch.py)."""
+        margin = self.config.control.activation_margin
+        if view.clock is None:
+            view.clock = ClockWatch(margin)
+        verdict = view.clock.offer(t, rx)
+        if verdict is None:
+            return
+        off = view.clock.offset
+        if verdict == "off":
+            print(f"GCS: agent {view.id}'s clock is {abs(off):.3f} s "
+                  f"{'ahead of' if off > 0 else 'behind'} this one, more than the activation "
+                  f"margin ({margin:g} s): it switches modes {abs(off):.2f} s "
+                  f"{'early' if off > 0 else 'late'}; synchronise its host's clock (NTP/PTP, "
+                  "docs/multihost.md)", flush=True)
+        self.recorder.event("clock", agent=view.id, offset=off, margin=margin,
+                            off=verdict == "off")
 
     def on_presence(self, key: str, alive: bool) -> None:
         """An agent's liveliness token appeared (alive) or went away."""
@@ -531,6 +553,8 @@ class GroundStation:
                 "shape": self.pose_deviation.shape, "done": self.pose_done},
             "nearest": self._nearest(now),
             "lost": list(obs.lost) if obs else [],
+            "clock_off": {str(v.id): round(v.clock.offset, 3) for v in self.agents.values()
+                          if v.clock is not None and v.clock.off},
             "dropped": self.drops.total, "traffic": dict(self.traffic), "t": now,
         }
 

@@ -59,6 +59,8 @@ class _Stop(Exception):
 
 def run_agent(settings: AgentSettings) -> int:
     """Run one agent until it has landed or is told to stop; returns the exit code."""
+    if settings.clock_offset:
+        offset_wall_clock(settings.clock_offset)
     try:
         runtime = AgentRuntime(settings)
     except OSError as exc:
@@ -66,6 +68,15 @@ def run_agent(settings: AgentSettings) -> int:
                          f"{settings.run_dir!r}: {exc.strerror}; pass a writable --run-dir"
                          ) from exc
     return runtime.run()
+
+
+def offset_wall_clock(offset: float) -> None:
+    """Shift every wall-clock reading of this process (``time.time``) by ``offset`` s: a host
+    whose clock is off (settings.clock_offset, for tests). Process-wide on purpose: the tick
+    alignment, the stamps, the telemetry's arrival times and the log all read ``time.time`` and
+    must agree with one another, as they do on a host whose clock is wrong."""
+    real = time.time
+    time.time = lambda: real() + offset
 
 
 class AgentRuntime:

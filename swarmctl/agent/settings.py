@@ -171,6 +171,10 @@ class AgentSettings:
                                                 "docs/security.md); null: no authentication")
     avoidance: Avoidance = setting(factory=Avoidance, doc="collision avoidance: the safety "
                                                           "filter and its proximity keys")
+    clock_offset: float = setting(0.0, ge=-60, le=60, units="s",
+                                  doc="tests only: this process's wall clock reads this far "
+                                      "ahead (negative: behind), as on a host whose clock is "
+                                      "off; 0 in flight")
 
     def __post_init__(self) -> None:
         if self.stale_after < self.control_period:

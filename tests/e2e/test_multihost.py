@@ -38,14 +38,7 @@ from tests.e2e.netns import NamespaceRefused, Network
 pytestmark = pytest.mark.e2e
 ROOT = Path(__file__).resolve().parents[2]
 
-HOSTS = """ground: {address: 10.77.0.1}
-companions:
-  - {name: comp-a, address: 10.77.0.11, agents: [1, 2, 3, 4], vehicle_address: 10.78.0.11,
-     autopilot_address: 10.78.0.2}
-  - {name: comp-b, address: 10.77.0.12, agents: [5, 6, 7, 8], vehicle_address: 10.78.0.12,
-     autopilot_address: 10.78.0.2}
-emulator: {address: 10.78.0.2}
-"""
+HOSTS = ROOT / "configs/hosts-netns.yaml"  # the README's recipe uses it too
 MISSION = """name: multihost
 on_agent_lost: land
 phases:
@@ -59,16 +52,22 @@ phases:
 # gone (the router's lease, 10 s): a 4 s cut of the ground's link (TCP resends after it within
 # ~2 s more) holds the agents and loses nobody.
 GROUND_CUT = 4.0
+# comp-b's agents run with their wall clocks off (settings.clock_offset, s ahead; the activation
+# margin is 0.3 s): agent 8 by more than the margin, the GCS must report it. A neighbour's state
+# looks older by the two clocks' difference: every pair stays well under stale_after (0.8 s here)
+OFFSETS = {5: 0.05, 6: 0.15, 7: -0.15, 8: 0.4}
 
 
 def _inputs(d: Path) -> Path:
     (d / "mission.yaml").write_text(MISSION)
-    (d / "hosts.yaml").write_text(HOSTS)
+    (d / "hosts.yaml").write_text(HOSTS.read_text())
     cfg = (ROOT / "configs/demo8.yaml").read_text()
     cfg = cfg.replace("formation: paper8.yaml", f"formation: {ROOT}/configs/paper8.yaml")
     cfg = cfg.replace("mission: missions/demo.yaml", "mission: mission.yaml")
     assert "  status_hz: 2\n" in cfg
     cfg = cfg.replace("  status_hz: 2\n", "  status_hz: 0.5\n")
+    assert "  stale_after: 0.5\n" in cfg
+    cfg = cfg.replace("  stale_after: 0.5\n", "  stale_after: 0.8\n")
     cfg += "failsafe: {gcs_lost_after: 2, gcs_land_after: 10}\n"
     (d / "swarm.yaml").write_text(cfg)
     return d / "swarm.yaml"
@@ -119,6 +118,9 @@ def _fly(net: Network, d: Path, during=None) -> dict:
                         "--hosts", str(d / "hosts.yaml"), "--out", str(out)],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
+    for i, offset in OFFSETS.items():
+        path = out / "comp-b" / f"agent-{i}.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "clock_offset": offset}))
     env = {**os.environ, **small_runtime_env(), "PYTHONPATH": str(ROOT),
            "SWARMCTL": f"{sys.executable} -m swarmctl"}
     procs: dict[str, subprocess.Popen] = {}
@@ -255,6 +257,11 @@ def _log_times(text: str, needle: str) -> list[float]:
     return out
 
 
+def _times(out: Path, i: int, needle: str) -> list[float]:
+    """True times of agent i's log lines with `needle` (its log reads its own, offset, clock)."""
+    return [t - OFFSETS.get(i, 0.0) for t in _log_times(_agent_log(out, i), needle)]
+
+
 def _first_after(times: list[float], t: float) -> float | None:
     later = [x for x in times if x >= t]
     return min(later) if later else None
@@ -278,16 +285,15 @@ def test_ground_cut_the_agents_hold_among_themselves_and_resume_under_the_gcs(fl
     down, up, cut2 = m["ground_down"], m["ground_up"], m["comp_b_down"]
     holds, resumed = [], []
     for i in range(1, 9):
-        log = _agent_log(out, i)
         # the GCS re-publishes its mode every second: silence > 2 s is 1-2 s after the cut
-        hold = _first_after(_log_times(log, "no ground station heard for"), down)
+        hold = _first_after(_times(out, i, "no ground station heard for"), down)
         assert hold is not None and down + 0.5 < hold < up + 0.5, (i, hold, down, up)
-        again = _first_after(_log_times(log, "ground station heard again"), hold)
+        again = _first_after(_times(out, i, "ground station heard again"), hold)
         assert again is not None and again < cut2, (i, again)
         # the neighbour mesh does not need the ground: no neighbour went stale, nobody landed
-        stale = [t for t in _log_times(log, "stale neighbours") if down <= t < cut2]
+        stale = [t for t in _times(out, i, "stale neighbours") if down <= t < cut2]
         assert stale == [], (i, stale)
-        assert not [t for t in _log_times(log, "landing") if t < cut2], i
+        assert not [t for t in _times(out, i, "landing") if t < cut2], i
         holds.append(hold - down)
         resumed.append(again - up)
     lost = [e for e in read_events(flight["ground"], "lost") if e["t"] < cut2]
@@ -309,11 +315,10 @@ def test_companion_cut_its_neighbours_go_stale_and_the_gcs_lands_the_rest(flight
     cut = m["comp_b_down"]
     stale = []
     for i in range(1, 5):  # every agent of comp-a has a neighbour on comp-b
-        log = _agent_log(out, i)
-        t = _first_after(_log_times(log, "stale neighbours"), cut)
+        t = _first_after(_times(out, i, "stale neighbours"), cut)
         assert t is not None and t - cut < 3.0, (i, t)
         stale.append(t - cut)
-        assert _first_after(_log_times(log, "landing at"), cut) is not None, i
+        assert _first_after(_times(out, i, "landing at"), cut) is not None, i
     lost = {e["agent"]: e["t"] for e in read_events(ground, "lost") if e["t"] >= cut}
     # the first lost agent aborts the mission; once landing, the GCS counts no more losses
     assert lost and set(lost) <= {5, 6, 7, 8}, lost
@@ -321,12 +326,11 @@ def test_companion_cut_its_neighbours_go_stale_and_the_gcs_lands_the_rest(flight
     assert "lost" in abort["reason"] and abort["t"] > cut
     own = []
     for i in range(5, 9):  # cut off from the GCS: hold, then land on their own failsafe
-        log = _agent_log(out, i)
-        hold = _first_after(_log_times(log, "no ground station heard for"), cut)
-        land = _first_after(_log_times(log, "(gcs_land_after 10 s): landing"), cut)
+        hold = _first_after(_times(out, i, "no ground station heard for"), cut)
+        land = _first_after(_times(out, i, "(gcs_land_after 10 s): landing"), cut)
         assert hold is not None and land is not None and hold < land, (i, hold, land)
         own.append(land - cut)
-    a_land = [_first_after(_log_times(_agent_log(out, i), "landing at"), cut) - cut
+    a_land = [_first_after(_times(out, i, "landing at"), cut) - cut
               for i in range(1, 5)]
     _report(flight, "companion link cut", {
         "cut -> neighbours stale (s) max": f"{max(stale):.2f}",
@@ -346,3 +350,51 @@ def test_truth_shows_no_pair_under_the_separation_limit(flight):
     d = np.linalg.norm(p[:, :, None] - p[:, None], axis=3)
     d[:, np.arange(8), np.arange(8)] = np.inf
     assert np.nanmin(d) > sep["warn_distance"], np.nanmin(d)
+
+
+def _switch_times(out: Path, since: float, until: float) -> dict[int, float]:
+    """Per vehicle, when its setpoints (the emulator's clock) first change by > 0.12 m/s from
+    their median over the 0.8 s before `since`: the mode switch as the vehicle saw it."""
+    cols = read_csv(out / "vehicles/records/setpoints.csv")
+    t, ids = cols["time_unix"], cols["sysid"].astype(int)
+    v = np.stack([cols["vx"], cols["vy"]], axis=1)
+    out_t = {}
+    for i in range(1, 9):
+        mine = ids == i
+        base = mine & (t > since - 0.8) & (t < since)
+        if not base.any():
+            continue
+        ref = np.median(v[base], axis=0)
+        later = np.flatnonzero(mine & (t >= since) & (t < until)
+                               & (np.linalg.norm(v - ref, axis=1) > 0.12))
+        if later.size:
+            out_t[i] = float(t[later[0]])
+    return out_t
+
+
+def test_clock_offsets_shift_the_mode_switch_and_the_gcs_reports_the_one_over_margin(flight):
+    import re
+
+    out, ground = flight["out"], flight["ground"]
+    margin = 0.3
+    line = next(x for x in _agent_log(out, 1).splitlines() if "switched to mode 'escort'" in x)
+    t_act = float(re.search(r"activate_at=([0-9.]+)", line).group(1))
+    sw = _switch_times(out, t_act - 0.6, t_act + 1.0)
+    # agent 2 is the escort's centre (it does not move); the others' commands change at once
+    base = float(np.median([sw[i] - t_act for i in (1, 3, 4)]))
+    shift = {i: sw[i] - t_act - base for i in OFFSETS}
+    for i, offset in OFFSETS.items():
+        if abs(offset) < margin:  # early by what its clock is ahead, late by what it is behind
+            assert abs(shift[i] + offset) < 0.08, (i, offset, shift[i])
+        else:  # it hears the mode after its activation time: it switches on receipt
+            assert -margin - 0.03 < shift[i] < -0.15, (i, offset, shift[i])
+    clock = read_events(ground, "clock")
+    reported = {e["agent"]: e["offset"] for e in clock if e["off"]}
+    assert set(reported) == {8}, clock
+    # the estimate is the least-delayed status's: under the offset, never above it
+    assert margin < reported[8] <= OFFSETS[8] + 0.005, reported
+    assert "agent 8's clock is" in flight["logs"]["ground"]
+    _report(flight, "clock offsets", {
+        "escort switch vs comp-a's (s), injected -> measured": ", ".join(
+            f"agent {i}: {OFFSETS[i]:+.2f} -> {shift[i]:+.3f}" for i in OFFSETS),
+        "GCS estimate of agent 8 (s)": f"{reported[8]:+.3f}"})
