@@ -163,3 +163,14 @@ def test_the_cli_prints_one_command_per_host(tmp_path):
                  "comp-a       on 10.77.0.11      sh comp-a/start.sh",
                  "vehicles     on 10.78.0.2       sh vehicles/start.sh"):
         assert line in r.stdout
+
+
+def test_insecure_bundles_hold_no_secrets_and_say_so(tmp_path):
+    from swarmctl.deploy import describe
+
+    b = prepare_bundles(ROOT / "configs/demo8.yaml", _hosts(tmp_path), tmp_path / "out",
+                        insecure=True)
+    assert not list(b.out.glob("*/security"))
+    assert load_settings(b.out / "comp-a/agent-1.json").credentials is None
+    assert "--credentials" not in (b.out / "ground/start.sh").read_text()
+    assert "WARNING: no security (--insecure)" in describe(b)
