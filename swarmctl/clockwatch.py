@@ -9,7 +9,9 @@ minus the transit delay (>= 0). The largest `t - rx` of the last `window` messag
 that waited least: the estimate (the minimum-delay filter of NTP's clock filter). Delays only
 lower samples; a window that is all delay is a backlog delivered at once (a link back after a
 cut, a receiver that stalled): its messages arrive much closer together than they were sent, so
-a window whose arrivals span less than half its stamps is no evidence either way.
+a window whose arrivals span less than half its stamps is no evidence either way. A clock
+ahead is certain (no delay raises a sample); "behind" cannot be told from a link that delays
+every message by as much, and either way the agent receives modes that much late.
 """
 
 from __future__ import annotations

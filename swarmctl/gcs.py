@@ -303,12 +303,15 @@ class GroundStation:
         if verdict is None:
             return
         off = view.clock.offset
-        if verdict == "off":
-            print(f"GCS: agent {view.id}'s clock is {abs(off):.3f} s "
-                  f"{'ahead of' if off > 0 else 'behind'} this one, more than the activation "
-                  f"margin ({margin:g} s): it switches modes {abs(off):.2f} s "
-                  f"{'early' if off > 0 else 'late'}; synchronise its host's clock (NTP/PTP, "
-                  "docs/multihost.md)", flush=True)
+        if verdict == "off" and off > 0:  # no delay makes a clock look ahead
+            print(f"GCS: agent {view.id}'s clock is {off:.3f} s ahead of this one, more than "
+                  f"the activation margin ({margin:g} s): it switches modes {off:.2f} s early; "
+                  "synchronise its host's clock (NTP/PTP, docs/multihost.md)", flush=True)
+        elif verdict == "off":  # behind, or delayed: either way modes reach it late
+            print(f"GCS: agent {view.id}'s statuses arrive {-off:.3f} s later than stamped "
+                  f"(its clock is behind this one, or its link delays it), more than the "
+                  f"activation margin ({margin:g} s): it switches modes late; check its "
+                  "host's clock (NTP/PTP, docs/multihost.md) and its link", flush=True)
         self.recorder.event("clock", agent=view.id, offset=off, margin=margin,
                             off=verdict == "off")
 

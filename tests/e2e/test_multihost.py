@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarmctl.bus.config import small_runtime_env
 from swarmctl.formation.shape import shape_error
 from swarmctl.runrecord import (
     RunLayout,
@@ -121,7 +120,11 @@ def _fly(net: Network, d: Path, during=None) -> dict:
     for i, offset in OFFSETS.items():
         path = out / "comp-b" / f"agent-{i}.json"
         path.write_text(json.dumps({**json.loads(path.read_text()), "clock_offset": offset}))
-    env = {**os.environ, **small_runtime_env(), "PYTHONPATH": str(ROOT),
+    # what a user's shell gives start.sh: Zenoh's own runtime (the launcher's one-thread runtime
+    # is for many agents on one host; with it, an agent's only Zenoh thread closing a link to a
+    # cut host stalled its other links for ~8 s)
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    env = {**env, "PYTHONPATH": str(ROOT),
            "SWARMCTL": f"{sys.executable} -m swarmctl"}
     procs: dict[str, subprocess.Popen] = {}
 
@@ -313,12 +316,18 @@ def test_ground_cut_the_agents_hold_among_themselves_and_resume_under_the_gcs(fl
 def test_companion_cut_its_neighbours_go_stale_and_the_gcs_lands_the_rest(flight):
     out, ground, m = flight["out"], flight["ground"], flight["marks"]
     cut = m["comp_b_down"]
-    stale = []
+    stale, landed_by = [], []
     for i in range(1, 5):  # every agent of comp-a has a neighbour on comp-b
         t = _first_after(_times(out, i, "stale neighbours"), cut)
         assert t is not None and t - cut < 3.0, (i, t)
         stale.append(t - cut)
-        assert _first_after(_times(out, i, "landing at"), cut) is not None, i
+        # landed: by the GCS's LAND or, when that reached it late, by its own failsafe (while
+        # comp-b's links are dead until their 10 s lease ends, messages to comp-a stall too:
+        # docs/multihost.md, "Partitions")
+        by_gcs = _first_after(_times(out, i, "(LAND) scheduled"), cut)
+        by_itself = _first_after(_times(out, i, "(gcs_land_after"), cut)
+        assert by_gcs is not None or by_itself is not None, i
+        landed_by.append("GCS" if by_itself is None or (by_gcs or 1e30) < by_itself else "own")
     lost = {e["agent"]: e["t"] for e in read_events(ground, "lost") if e["t"] >= cut}
     # the first lost agent aborts the mission; once landing, the GCS counts no more losses
     assert lost and set(lost) <= {5, 6, 7, 8}, lost
@@ -338,6 +347,7 @@ def test_companion_cut_its_neighbours_go_stale_and_the_gcs_lands_the_rest(flight
                                        f"{max(lost.values()) - cut:.2f}",
         "cut -> GCS abort to land (s)": f"{abort['t'] - cut:.2f}",
         "cut -> comp-a agents landing (s) max": f"{max(a_land):.2f}",
+        "comp-a agents landed by": "/".join(landed_by),
         "cut -> comp-b agents landing on their own (s) min/max": f"{min(own):.2f}/{max(own):.2f}"})
 
 
@@ -388,7 +398,9 @@ def test_clock_offsets_shift_the_mode_switch_and_the_gcs_reports_the_one_over_ma
             assert abs(shift[i] + offset) < 0.08, (i, offset, shift[i])
         else:  # it hears the mode after its activation time: it switches on receipt
             assert -margin - 0.03 < shift[i] < -0.15, (i, offset, shift[i])
-    clock = read_events(ground, "clock")
+    # before the partitions (after them, delayed statuses are reported too: rightly, a link
+    # that delays by more than the margin also brings modes late)
+    clock = [e for e in read_events(ground, "clock") if e["t"] < flight["marks"]["ground_down"]]
     reported = {e["agent"]: e["offset"] for e in clock if e["off"]}
     assert set(reported) == {8}, clock
     # the estimate is the least-delayed status's: under the offset, never above it
