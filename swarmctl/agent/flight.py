@@ -74,6 +74,7 @@ def take_off(v: Vehicle, s: AgentSettings, during: During, log: Callable[[str], 
         v.arm(during=during)
         v.takeoff(target - home_z, during=during)
         v.wait_until(climbed, s.takeoff_timeout, f"the take-off to {target:g} m", during=during)
+    v.landed_state_stream(False)  # not read in flight; land() asks for it again
     log(f"airborne at {fmt(v.position)}")
 
 
@@ -81,6 +82,7 @@ def land(v: Vehicle, s: AgentSettings, during: During, log: Callable[[str], None
     """NAV_LAND, wait for the touch-down (land_timeout), then for the disarm: autopilots disarm
     a second or so after touch-down, and landed means disarmed too."""
     log(f"landing at {fmt(v.position)}")
+    v.landed_state_stream(True)
     v.land(during=during)
     v.wait_until(v.on_ground, s.land_timeout, "touch-down", during=during)
     try:

@@ -12,6 +12,7 @@ sent is signed. Dropped frames are counted: ``transport.spoofed``, ``unsigned``,
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -22,6 +23,7 @@ from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
 from swarmctl.link.frames import Origin, global_to_enu, ned_to_enu
 from swarmctl.link.signing import load_key, signing_timestamp
+from swarmctl.link.streams import StreamRequests
 from swarmctl.link.transport import UdpTransport
 
 VELOCITY_ONLY = 3527  # type_mask: ignore position, acceleration, yaw, yaw rate (0x0DC7)
@@ -37,6 +39,13 @@ LANDING = mav.MAV_LANDED_STATE_LANDING
 COMMAND_DEADLINE = 30.0
 # refusals worth another try: the vehicle may not be ready yet
 _RETRYABLE = (mav.MAV_RESULT_TEMPORARILY_REJECTED, mav.MAV_RESULT_FAILED)
+STREAM_DEADLINE = 4.0  # s the agent waits for its stream requests to show in the telemetry
+LANDED_STATE_HZ = 2.0
+# streams autopilots send by default that the agent never reads (switched off on its link)
+UNUSED_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                  mav.MAVLINK_MSG_ID_SYS_STATUS, mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+                  mav.MAVLINK_MSG_ID_BATTERY_STATUS, mav.MAVLINK_MSG_ID_HOME_POSITION,
+                  mav.MAVLINK_MSG_ID_MISSION_CURRENT)
 
 
 def _one_frame(data: bytes) -> bool:
@@ -91,6 +100,11 @@ def _result_name(result: int) -> str:
         return f"result {result}"
 
 
+def _message_name(msgid: int) -> str:
+    cls = mav.mavlink_map.get(msgid)
+    return cls.msgname if cls is not None else f"message {msgid}"
+
+
 def _command_name(command: int) -> str:
     try:
         return mav.enums["MAV_CMD"][command].name
@@ -134,6 +148,7 @@ class Vehicle:
         self.badsig = 0  # with a signing key: wrong signature or replayed timestamp, dropped
         self.setpoints_sent = 0
         self._last_own_heartbeat = 0.0
+        self.streams = StreamRequests()
         self.statustexts: list[str] = []
 
     # ------------------------------------------------------------------ receive
@@ -167,6 +182,8 @@ class Vehicle:
                 self._apply(msg, now_mono)
                 applied += 1
         self._own_heartbeat(now_mono)
+        if self.streams.pending:
+            self._send_streams(now_mono)
         return applied
 
     def _reject(self, reason: str, frame) -> None:
@@ -185,6 +202,7 @@ class Vehicle:
 
     def _apply(self, msg, now_mono: float) -> None:
         mid = msg.get_msgId()
+        self.streams.heard(mid, now_mono)
         if mid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if not self.shared_origin:
                 o = self.origin
@@ -331,33 +349,52 @@ class Vehicle:
         ack = self.acks.get(command)
         return None if ack is None else ack[0]
 
-    # ------------------------------------------------------------------ flight
-    def set_message_interval(self, msgid: int, rate_hz: float) -> bool:
-        """Ask for a telemetry rate (0 Hz: stop the stream); False (not fatal) if the vehicle
-        refuses or does not answer."""
-        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0  # -1 = disable (MAVLink)
-        try:
-            self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, interval_us)
-            return True
-        except LinkError:
-            return False
+    # ------------------------------------------------------------------ telemetry streams
+    def set_streams(self, rates: dict[int, float]) -> None:
+        """Ask for these stream rates (msgid -> Hz, 0 = off), all at once; :meth:`poll` re-sends
+        the requests the telemetry does not confirm (link/streams.py). Never blocks."""
+        self.streams.want(rates)
+        self._send_streams(time.monotonic())
 
-    def request_telemetry(self, rate_hz: float) -> dict[str, bool]:
-        """Position at the control rate, landed state at 2 Hz; streams the agent never reads
-        (the other position message, attitude, target echo) off: parsing them costs CPU."""
+    def _send_streams(self, now_mono: float) -> None:
+        c = self.config
+        for msgid, interval in self.streams.due(now_mono):
+            self._send(self.mav.command_long_encode(
+                c.sysid, c.compid, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, interval,
+                0, 0, 0, 0, 0))
+
+    def wait_streams(self, timeout: float, during: Callable[[], None] | None = None
+                     ) -> dict[str, bool]:
+        """Wait (at most ``timeout`` s) until every stream asked for is confirmed by the
+        telemetry or given up; stream name -> confirmed. A stream not confirmed is not fatal
+        (the vehicle keeps its default rate)."""
+        with contextlib.suppress(LinkError):
+            self.wait_until(lambda: not self.streams.pending, timeout, "the telemetry rates",
+                            during=during)
+        return {_message_name(m): ok for m, ok in self.streams.confirmed().items()}
+
+    def request_telemetry(self, rate_hz: float, timeout: float = STREAM_DEADLINE,
+                          during: Callable[[], None] | None = None) -> dict[str, bool]:
+        """The streams the agent reads: its position message at the control rate and
+        EXTENDED_SYS_STATE at 2 Hz (:meth:`landed_state_stream` switches it off in flight);
+        the others a vehicle sends by default off (decoding them costs CPU every tick).
+        HEARTBEAT keeps the vehicle's own 1 Hz. Waits up to ``timeout`` s (0: not at all) for
+        the telemetry to confirm them; stream name -> confirmed."""
         used, unused = mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
         if self.shared_origin:
             used, unused = unused, used
-        out = {
-            "position": self.set_message_interval(used, rate_hz),
-            "extended_sys_state": self.set_message_interval(
-                mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
-        }
-        for name, msgid in (("other_position", unused), ("attitude", mav.MAVLINK_MSG_ID_ATTITUDE),
-                            ("target_echo", mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)):
-            out[f"{name}_off"] = self.set_message_interval(msgid, 0.0)
-        return out
+        rates = {used: rate_hz, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: LANDED_STATE_HZ,
+                 unused: 0.0}
+        rates.update(dict.fromkeys(UNUSED_STREAMS, 0.0))
+        self.set_streams(rates)
+        return self.wait_streams(timeout, during) if timeout > 0 else {}
 
+    def landed_state_stream(self, on: bool) -> None:
+        """EXTENDED_SYS_STATE at 2 Hz (around take-off and landing) or off (in flight, where
+        the agent does not read it). Never blocks."""
+        self.set_streams({mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: LANDED_STATE_HZ if on else 0.0})
+
+    # ------------------------------------------------------------------ flight
     @property
     def offboard_mode(self) -> int:
         return PX4_OFFBOARD if self.config.flavour == "px4" else ARDUPILOT_GUIDED

@@ -2,7 +2,8 @@
 
 It binds its own port and sends to the client's port (like PX4 SITL / the emulator), answers
 COMMAND_LONG with COMMAND_ACK, switches mode, arms, "takes off" by climbing, integrates velocity
-setpoints and streams HEARTBEAT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, EXTENDED_SYS_STATE.
+setpoints and streams HEARTBEAT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, EXTENDED_SYS_STATE
+(each at ``rate`` until a SET_MESSAGE_INTERVAL changes it: -1 off, 0 back to ``rate``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ class FakeVehicle:
         self.landing = False
         self.setpoints: list = []  # every SET_POSITION_TARGET_LOCAL_NED received
         self.commands: list[int] = []
+        self.intervals: dict[int, float] = {}  # msgid -> s (inf: off), set by the client
+        self._due: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -89,7 +92,7 @@ class FakeVehicle:
             self._step(dt)
             if now >= next_tel and not self.silent:
                 next_tel = now + 1.0 / self.rate
-                self._telemetry()
+                self._telemetry(now)
 
     def _ack(self, command: int, result: int) -> None:
         if command not in self.lose_acks:
@@ -119,6 +122,10 @@ class FakeVehicle:
                 self.landed = False
             elif msg.command == mav.MAV_CMD_NAV_LAND:
                 self.landing = True
+            elif msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+                us = msg.param2
+                self.intervals[int(msg.param1)] = (
+                    math.inf if us < 0 else 1.0 / self.rate if us == 0 else us * 1e-6)
             self._ack(msg.command, mav.MAV_RESULT_ACCEPTED)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system != self.sysid:
@@ -145,19 +152,33 @@ class FakeVehicle:
                 self.armed = False
                 self.landed = True
 
-    def _telemetry(self) -> None:
+    def _stream_due(self, msgid: int, now: float) -> bool:
+        interval = self.intervals.get(msgid)
+        if interval is None:
+            return True
+        if now < self._due.get(msgid, 0.0) - 0.002 or math.isinf(interval):
+            return False
+        self._due[msgid] = max(self._due.get(msgid, 0.0) + interval, now)
+        return True
+
+    def _telemetry(self, now: float) -> None:
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED
                                                         if self.armed else 0)
         ap = mav.MAV_AUTOPILOT_PX4 if self.flavour == "px4" else mav.MAV_AUTOPILOT_ARDUPILOTMEGA
         self.send(self.mav.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode, 4))
-        lat, lon, alt = enu_to_global(*self.p, *ORIGIN)
-        self.send(self.mav.global_position_int_encode(
-            0, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(self.p[2] * 1000),
-            round(self.v[1] * 100), round(self.v[0] * 100), round(-self.v[2] * 100), 0))
-        self.send(self.mav.local_position_ned_encode(
-            0, self.p[1], self.p[0], -self.p[2], self.v[1], self.v[0], -self.v[2]))
-        state = mav.MAV_LANDED_STATE_ON_GROUND if self.landed else mav.MAV_LANDED_STATE_IN_AIR
-        self.send(self.mav.extended_sys_state_encode(0, state))
+        if self._stream_due(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, now):
+            lat, lon, alt = enu_to_global(*self.p, *ORIGIN)
+            self.send(self.mav.global_position_int_encode(
+                0, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                round(self.p[2] * 1000), round(self.v[1] * 100), round(self.v[0] * 100),
+                round(-self.v[2] * 100), 0))
+        if self._stream_due(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, now):
+            self.send(self.mav.local_position_ned_encode(
+                0, self.p[1], self.p[0], -self.p[2], self.v[1], self.v[0], -self.v[2]))
+        if self._stream_due(mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, now):
+            state = (mav.MAV_LANDED_STATE_ON_GROUND if self.landed
+                     else mav.MAV_LANDED_STATE_IN_AIR)
+            self.send(self.mav.extended_sys_state_encode(0, state))
 
 
 def speed(v) -> float:
