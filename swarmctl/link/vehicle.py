@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from swarmctl.link.config import VehicleConfig
 from swarmctl.link.errors import LinkError
+from swarmctl.link.fastpath import POSITION_ID, decode_position, encode_setpoint
 from swarmctl.link.frames import Origin, global_to_enu, ned_to_enu
 from swarmctl.link.signing import load_key, signing_timestamp
 from swarmctl.link.streams import StreamRequests
@@ -157,33 +158,49 @@ class Vehicle:
         applied = 0
         now_mono = time.monotonic()
         transport = self.transport
+        signer = self.mav if self.signing else None
         for data, addr in transport.recv_all():
             if not transport.admit(addr):  # read in the same batch as the frame that locked it
                 continue
-            try:
-                if _one_frame(data) and self.mav.buf_len() == 0:
-                    # the usual datagram (one whole frame): pymavlink's decode() without its
-                    # byte-wise parser, which costs half as much again per message
-                    msgs = (self.mav.decode(bytearray(data)),)
-                else:
-                    msgs = self.mav.parse_buffer(data) or ()
-            except Exception as exc:  # a bad CRC/length, a bad signature, a corrupt frame
-                self._reject(str(exc), data)
-                continue
-            for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    self._reject(str(msg.reason), msg.data)
+            if transport.locked and self.mav.buf_len() == 0:  # the hot message, struct-decoded
+                fast = decode_position(data, signer)
+                if fast is not None and fast[0] == self.config.sysid:
+                    self.streams.heard(POSITION_ID, now_mono)
+                    if not self.shared_origin:
+                        self._position_int(fast[2])
+                    applied += 1
                     continue
-                if msg.get_srcSystem() != self.config.sysid:
-                    self.foreign += 1
-                    continue
-                if not transport.locked:
-                    transport.lock(addr)  # the vehicle: from now on the link's only peer
-                self._apply(msg, now_mono)
-                applied += 1
+            applied += self._parse(data, addr, now_mono)
         self._own_heartbeat(now_mono)
         if self.streams.pending:
             self._send_streams(now_mono)
+        return applied
+
+    def _parse(self, data: bytes, addr, now_mono: float) -> int:
+        """pymavlink's decode of one datagram; how many frames of the vehicle it applied."""
+        applied = 0
+        transport = self.transport
+        try:
+            if _one_frame(data) and self.mav.buf_len() == 0:
+                # the usual datagram (one whole frame): pymavlink's decode() without its
+                # byte-wise parser, which costs half as much again per message
+                msgs = (self.mav.decode(bytearray(data)),)
+            else:
+                msgs = self.mav.parse_buffer(data) or ()
+        except Exception as exc:  # a bad CRC/length, a bad signature, a corrupt frame
+            self._reject(str(exc), data)
+            return 0
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self._reject(str(msg.reason), msg.data)
+                continue
+            if msg.get_srcSystem() != self.config.sysid:
+                self.foreign += 1
+                continue
+            if not transport.locked:
+                transport.lock(addr)  # the vehicle: from now on the link's only peer
+            self._apply(msg, now_mono)
+            applied += 1
         return applied
 
     def _reject(self, reason: str, frame) -> None:
@@ -205,12 +222,7 @@ class Vehicle:
         self.streams.heard(mid, now_mono)
         if mid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if not self.shared_origin:
-                o = self.origin
-                self._set_position(
-                    global_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, o.lat, o.lon,
-                                  o.alt),
-                    ned_to_enu(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
-                )
+                self._position_int((0, msg.lat, msg.lon, msg.alt, 0, msg.vx, msg.vy, msg.vz))
         elif mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if self.shared_origin:
                 self._set_position(ned_to_enu(msg.x, msg.y, msg.z),
@@ -228,6 +240,14 @@ class Vehicle:
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             self.statustexts = (self.statustexts + [str(msg.text)])[-20:]
 
+    def _position_int(self, f: tuple[int, ...]) -> None:
+        """GLOBAL_POSITION_INT's fields in wire order (time_boot_ms, lat, lon, alt,
+        relative_alt, vx, vy, vz, ...) -> position and velocity in the swarm frame."""
+        o = self.origin
+        self._set_position(
+            global_to_enu(f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3, o.lat, o.lon, o.alt),
+            ned_to_enu(f[5] * 0.01, f[6] * 0.01, f[7] * 0.01))
+
     def _set_position(self, p: tuple[float, float, float], v: tuple[float, float, float]) -> None:
         self.position = p
         self.velocity = v
@@ -244,21 +264,26 @@ class Vehicle:
 
     # ------------------------------------------------------------------ send
     def _send(self, msg) -> bool:
-        if self.signing:  # keep the signing clock at least the wall clock (an idle link's
-            s = self.mav.signing  # timestamps must not fall a minute behind the vehicle's)
-            s.timestamp = max(s.timestamp, signing_timestamp())
+        if self.signing:
+            self._keep_signing_clock()
         return self.transport.send(msg.pack(self.mav))
+
+    def _keep_signing_clock(self) -> None:
+        # at least the wall clock: an idle link's timestamps must not fall a minute behind
+        s = self.mav.signing
+        s.timestamp = max(s.timestamp, signing_timestamp())
 
     def _boot_ms(self) -> int:
         return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
     def send_velocity(self, vx: float, vy: float, vz: float) -> bool:
         """Velocity-only SET_POSITION_TARGET_LOCAL_NED from an ENU velocity (m/s)."""
-        msg = self.mav.set_position_target_local_ned_encode(
-            self._boot_ms(), self.config.sysid, self.config.compid, mav.MAV_FRAME_LOCAL_NED,
-            VELOCITY_ONLY, 0.0, 0.0, 0.0, vy, vx, -vz, 0.0, 0.0, 0.0, 0.0, 0.0,
-        )
-        ok = self._send(msg)
+        if self.signing:
+            self._keep_signing_clock()
+        ok = self.transport.send(encode_setpoint(
+            self.mav, self._boot_ms(), self.config.sysid, self.config.compid,
+            mav.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0.0, 0.0, 0.0, vy, vx, -vz,
+            0.0, 0.0, 0.0, 0.0, 0.0))
         self.setpoints_sent += ok
         return ok
 

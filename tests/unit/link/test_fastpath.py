@@ -80,11 +80,11 @@ def _position_frame(signed: bool = False) -> bytes:
     return tx.global_position_int_encode(1, 2, 3, 4, 5, 6, 7, 8, 9).pack(tx)
 
 
-@given(st.integers(0, 39), u8)
+@given(st.integers(0, 100), u8)
 def test_a_corrupt_position_frame_is_left_to_pymavlink(pos: int, value: int) -> None:
     good = _position_frame()
     bad = bytearray(good)
-    bad[pos] = value
+    bad[pos % len(bad)] = value
     if bytes(bad) == good:
         return
     got = decode_position(bytes(bad), None)
