@@ -15,6 +15,13 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
   bus msgs/s    states published (N x achieved rate) and delivered to subscribers (sum of
                 neighbour counts x rate; the GCS listens to the low-rate poses only)
   shape error   truth at the end of the hold (distance to S, relative)
+  cpu/tick      agent CPU per flown tick, all threads (main + Zenoh's; thread CPU from
+                /proc/<pid>/task/*/schedstat, read every second of the steady flight) and the
+                main thread's; the capacity it implies: usable cores / cpu per tick,
+                agent-ticks/s (the load needs N x rate); also in reference workloads
+  host          the CPU model, usable cores and a fixed reference workload's time
+                (swarmctl/bench/host.py), printed first and kept in --out: runs on different
+                days compare through ratios to it
   sec           the bus's security (`--security`): on = `swarmctl run`'s default (per-run
                 credentials, access policy at the router and the agents), off = an open bus;
                 `both` flies every size twice, on then off, to state what security costs
@@ -34,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import tempfile
 import threading
 import time
@@ -41,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarmctl.bench.host import calibration, capacity, cpu_between, thread_cpu, usable_cores
 from swarmctl.formation.document import Design
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -127,6 +136,9 @@ class _Sampler(threading.Thread):
         self.done = threading.Event()
         self.cpu: dict[str, list[float]] = {}
         self.rss: dict[str, list[float]] = {}
+        self.pids: dict[str, int] = {}
+        # (wall time, {agent name: thread CPU readings}) every second while active
+        self.threads: list[tuple[float, dict[str, dict[int, float]]]] = []
 
     def run(self) -> None:
         import psutil
@@ -137,11 +149,14 @@ class _Sampler(threading.Thread):
                 try:
                     pids = json.loads(self.run_json.read_text()).get("pids", {})
                     procs = {k: psutil.Process(v) for k, v in pids.items()}
+                    self.pids = {k: int(v) for k, v in pids.items()}
                     for p in procs.values():
                         p.cpu_percent(None)
                 except (json.JSONDecodeError, psutil.Error):
                     procs = {}
             if procs and self.active.is_set():
+                self.threads.append((time.time(), {
+                    k: thread_cpu(pid) for k, pid in self.pids.items() if k.startswith("agent-")}))
                 for name, p in procs.items():
                     try:
                         self.cpu.setdefault(name, []).append(p.cpu_percent(None))
@@ -203,6 +218,28 @@ def end_to_end_latency(csvs: dict[int, dict], period: float, t_a: float, t_b: fl
     return np.concatenate(out) if out else np.array([])
 
 
+def cpu_per_tick(sampler: _Sampler, csvs: dict[int, dict], t_b: float) -> dict:
+    """Agent CPU (all threads: main + Zenoh's) per flown tick between the first thread-CPU
+    reading of the steady flight and the last one before ``t_b`` (the land command), and the
+    capacity it implies on this host's usable cores (agent-ticks/s)."""
+    readings = [r for r in sampler.threads if r[0] <= t_b]
+    nan = {"cpu_tick_ms": math.nan, "cpu_tick_main_ms": math.nan, "capacity_ticks_s": math.nan}
+    if len(readings) < 2:
+        return nan
+    (ta, a), (tb, b) = readings[0], readings[-1]
+    main = other = 0.0
+    for name, pid in sampler.pids.items():
+        if name in a and name in b:
+            m, o = cpu_between(pid, a[name], b[name])
+            main, other = main + m, other + o
+    ticks = sum(int(((c["t"] >= ta) & (c["t"] < tb)).sum()) for c in csvs.values())
+    if not ticks:
+        return nan
+    per = (main + other) / ticks
+    return {"cpu_tick_ms": round(per * 1e3, 4), "cpu_tick_main_ms": round(main / ticks * 1e3, 4),
+            "capacity_ticks_s": round(capacity(per, usable_cores()), 0)}
+
+
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
               design: Design, bus: str = "auto", realtime: str = "auto",
               security: bool = True) -> dict:
@@ -249,6 +286,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         except Exception:
             continue
     e2e = end_to_end_latency(csvs, 1.0 / rate, t_a, t_b)
+    cost = cpu_per_tick(sampler, csvs, t_b)
     for c in csvs.values():
         sel = (c["t"] >= t_a) & (c["t"] <= t_b)
         lat.append(c["latency"][sel])
@@ -303,7 +341,24 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "states_per_s": round(n * achieved, 0),
         "delivered_per_s": round(degrees * achieved, 0),
         "shape_error": err, "run_dir": str(run_dir),
+        **cost, "needed_ticks_s": round(n * rate, 0),
     }
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+def _cost_line(res: dict, host: dict) -> str:
+    """CPU per agent tick, in ms and in reference workloads, and the capacity it implies."""
+    per = res["cpu_tick_ms"]
+    return (f"       cpu/agent tick {per} ms (main thread {res['cpu_tick_main_ms']} ms; "
+            f"{per / host['reference_ms']:.4f} reference workloads) -> capacity "
+            f"{res['capacity_ticks_s']} agent-ticks/s on {host['cores']} cores; this load needs "
+            f"{res['needed_ticks_s']:g}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -312,7 +367,10 @@ def run(args: argparse.Namespace) -> int:
     sizes = [int(s) for s in str(args.sizes).split(",") if s.strip()]
     base = Path(tempfile.mkdtemp(prefix="swarmctl-bench-"))
     results = []
-    print("swarm benchmark (shared 2-core host: indicative numbers)", flush=True)
+    host = calibration()
+    print(f"swarm benchmark on {host['cpu_model']}, {host['cores']} usable cores, reference "
+          f"workload {host['reference_ms']} ms (compare runs through its ratio); load "
+          f"{_loadavg()}", flush=True)
     print(f"{'N':>4} {'Hz':>5} {'got':>6} {'lat p50/p99 ms':>15} {'e2e p50/p99 ms':>15} "
           f"{'jit p50/p99 ms':>15} "
           f"{'cpu%/agent':>10} {'MB/agent':>8} {'sim%':>5} {'gcs%':>5} {'rtr%':>5} {'states/s':>8} "
@@ -348,8 +406,10 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['shape_error']:>8.4f} {res['old_sample_pct']!s:>5} "
                   f"{res['security']:>3}  "
                   f"{res['scheduling']}  exit {res['exit']}", flush=True)
+            print(_cost_line(res, host), flush=True)
+    host["load_after"] = _loadavg()
     if args.out:
-        Path(args.out).write_text(json.dumps(results, indent=1) + "\n")
+        Path(args.out).write_text(json.dumps({"host": host, "runs": results}, indent=1) + "\n")
     if not args.keep:
         shutil.rmtree(base, ignore_errors=True)
     else:

@@ -31,3 +31,25 @@ def test_sent_minus_the_publication_of_the_newest_state_used() -> None:
     assert len(end_to_end_latency(csvs, P, 10 * P, 10 * P)) == 0
     csvs[1].pop("age_2")
     assert len(end_to_end_latency({1: csvs[1]}, P, 10 * P, 10 * P)) == 0
+
+
+def test_cpu_per_tick_from_thread_readings_and_the_capacity_it_implies(monkeypatch) -> None:
+    from swarmctl.bench import swarm
+    from swarmctl.bench.host import calibration, cpu_between, thread_cpu
+
+    s = swarm._Sampler.__new__(swarm._Sampler)
+    s.pids = {"agent-1": 10, "agent-2": 20}
+    s.threads = [(100.0, {"agent-1": {10: 1.0, 11: 0.5}, "agent-2": {20: 2.0}}),
+                 (110.0, {"agent-1": {10: 1.2, 11: 0.6, 12: 0.1}, "agent-2": {20: 2.2}}),
+                 (130.0, {"agent-1": {10: 9.0}, "agent-2": {20: 9.0}})]  # after t_b: unused
+    csvs = {i: {"t": np.arange(95.0, 115.0, 0.02)} for i in (1, 2)}  # 500 ticks each in window
+    monkeypatch.setattr(swarm, "usable_cores", lambda: 2)
+    got = swarm.cpu_per_tick(s, csvs, t_b=120.0)
+    assert got["cpu_tick_ms"] == pytest.approx(0.6 / 1000 * 1e3)
+    assert got["cpu_tick_main_ms"] == pytest.approx(0.4 / 1000 * 1e3)
+    assert got["capacity_ticks_s"] == pytest.approx(2 / 0.0006, rel=1e-3)
+    assert cpu_between(10, {10: 1.0}, {10: 1.5, 11: 0.25}) == (0.5, 0.25)
+    import os
+    assert os.getpid() in thread_cpu(os.getpid())
+    cal = calibration(repeats=1)
+    assert cal["reference_ms"] > 0 and cal["cores"] >= 1 and cal["cpu_model"]
