@@ -6,8 +6,10 @@ Each tick: wake at k * period -> read telemetry and the GCS's messages -> publis
 setpoint -> record. A tick that starts over a period late is skipped, not run late (the host was
 busy; catching up would send stale decisions), and counted in ``overruns``.
 
-Time comes from an injected ``Clock`` (wall time for tick alignment and stamps, a perf counter for
-latencies, sleep), so tests drive the loop with a fake clock, bus and vehicle.
+Time comes from an injected ``Clock`` (wall time for tick alignment, stamps and latencies, sleep),
+so tests drive the loop with a fake clock, bus and vehicle. A tick reads the clock six times
+(before its sleep, start, published, after the neighbour wait, sent) and wakes once for its
+start, plus the neighbour wait's sleeps when their states are not in yet.
 """
 
 from __future__ import annotations
@@ -23,18 +25,19 @@ from swarmctl.agent.scheduling import RealtimeLevels
 from swarmctl.agent.tick import Controller, TickInput
 from swarmctl.control import tick_index
 
+_ZERO = (0.0, 0.0, 0.0)
+
 
 class Clock(Protocol):
-    def time(self) -> float: ...  # the shared wall clock (tick alignment, stamps)
-    def perf(self) -> float: ...  # a monotonic high-resolution clock (latencies)
+    def time(self) -> float: ...  # the shared wall clock (tick alignment, stamps, latencies)
     def sleep(self, seconds: float) -> None: ...
 
 
 class SystemClock:
-    """The process's clocks: wall time (shared with the other hosts via NTP), perf counter."""
+    """The process's clock: wall time (shared with the other hosts via NTP)."""
 
     def __init__(self) -> None:
-        self.time, self.perf, self.sleep = _time.time, _time.perf_counter, _time.sleep
+        self.time, self.sleep = _time.time, _time.sleep
 
 
 class VehiclePort(Protocol):
@@ -139,7 +142,7 @@ class ControlLoop:
         published = clock.time() - t_k
         self.realtime.computing()
         half = ctl.period / 2
-        self.neighbours.wait_fresh(t_k - half, t_k + half - clock.time(),
+        self.neighbours.wait_fresh(t_k - half, half - published,
                                    give_up_before=t_k - ctl.stale_after)
         snapshot = list(self.neighbours.slots)
         now = clock.time()
@@ -151,26 +154,23 @@ class ControlLoop:
         if d.land:
             return "land"
         v.send_velocity(*d.v)
-        sent = clock.perf()
-        sent_wall = clock.time() - t_k
-        latency = self._latency(sent, snapshot)
+        sent = clock.time() - t_k
+        latency = self._latency(t_k + sent, snapshot)
         self.stats.lateness.append(late)
-        self.records.add((t_k, k, own or (0.0, 0.0, 0.0), d.v, d.mode_seq, d.hold,
-                          d.speed_clipped, d.fence_clipped, latency, late, published, sent_wall,
-                          d.ages, d.avoided, d.avoid_infeasible, d.nearest,
-                          *self._near_counts()))
+        near = self.proximity
+        self.records.add((t_k, k, own or _ZERO, d.v, d.mode_seq, d.hold, d.speed_clipped,
+                          d.fence_clipped, latency, late, published, sent, d.ages, d.avoided,
+                          d.avoid_infeasible, d.nearest, near.published if near else 0,
+                          near.received if near else 0))
         if self.status():
             self.records.flush()  # readers (GCS, tests) see rows within one status period
         self.realtime.publishing()  # the next tick starts at the higher level
         return None
 
-    def _near_counts(self) -> tuple[int, int]:
-        near = self.proximity
-        return (near.published, near.received) if near is not None else (0, 0)
-
     def _latency(self, sent: float, snapshot: list) -> float:
-        """Newest neighbour state received -> setpoint sent (NaN: no neighbour state yet)."""
-        newest = max((sl[1] for sl in snapshot if sl is not None), default=None)
+        """Newest neighbour state received -> setpoint sent at ``sent`` (both on the wall
+        clock; NaN: no neighbour state yet)."""
+        newest = max((sl[2] for sl in snapshot if sl is not None), default=None)
         if newest is None:
             return float("nan")
         latency = sent - newest

@@ -39,12 +39,11 @@ from swarmctl.agent.settings import AgentError, AgentSettings
 from swarmctl.agent.tick import AIRBORNE, LANDING_FLAGS, Avoid, Controller
 from swarmctl.agent.uplink import Uplink
 from swarmctl.bus.codec import (
-    AgentState,
     AgentStatus,
     Command,
     Phase,
-    encode_state,
     encode_status,
+    pack_state,
 )
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.presence import AgentPresence
@@ -243,7 +242,7 @@ class AgentRuntime:
         if t - v.position_time > self.s.stale_after / 2:
             t = v.position_time
         self.seq += 1
-        payload = encode_state(AgentState(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags))
+        payload = pack_state(self.s.id, self.seq, t, p, v.velocity, self.ctl.flags)
         if pose is None:
             pose = t - self._last_pose >= self.s.pose_period
         if pose:
@@ -349,6 +348,7 @@ class AgentRuntime:
             "dropped": self.dropped(),
             "drop_reasons": dict(nb.drops.reasons) if nb else {},
             "neighbour_states_missed": nb.missed if nb else 0,
+            "neighbour_polls": nb.polls if nb else 0,  # sleeps in the neighbour waits
             "latency_p50": percentile(lat, 0.5),
             "latency_p99": percentile(lat, 0.99),
             "latency_max": max(lat) if lat else None,

@@ -240,6 +240,20 @@ def cpu_per_tick(sampler: _Sampler, csvs: dict[int, dict], t_b: float) -> dict:
             "capacity_ticks_s": round(capacity(per, usable_cores()), 0)}
 
 
+def _wakeups_per_tick(agents_dir: Path, n: int) -> float:
+    """Mean over the agents of 1 + the neighbour waits' sleeps per flown tick (the loop's
+    own sleep to the tick time is the 1), from their exit summaries."""
+    per = []
+    for i in range(1, n + 1):
+        try:
+            s = json.loads((agents_dir / f"agent-{i}.summary.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if s.get("ticks"):
+            per.append(1.0 + s.get("neighbour_polls", 0) / s["ticks"])
+    return round(float(np.mean(per)), 3) if per else math.nan
+
+
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
               design: Design, bus: str = "auto", realtime: str = "auto",
               security: bool = True) -> dict:
@@ -287,6 +301,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
             continue
     e2e = end_to_end_latency(csvs, 1.0 / rate, t_a, t_b)
     cost = cpu_per_tick(sampler, csvs, t_b)
+    cost["wakeups_tick"] = _wakeups_per_tick(lay.agents, n)
     for c in csvs.values():
         sel = (c["t"] >= t_a) & (c["t"] <= t_b)
         lat.append(c["latency"][sel])
@@ -355,7 +370,8 @@ def _loadavg() -> str:
 def _cost_line(res: dict, host: dict) -> str:
     """CPU per agent tick, in ms and in reference workloads, and the capacity it implies."""
     per = res["cpu_tick_ms"]
-    return (f"       cpu/agent tick {per} ms (main thread {res['cpu_tick_main_ms']} ms; "
+    return (f"       cpu/agent tick {per} ms (main thread {res['cpu_tick_main_ms']} ms, "
+            f"{res['wakeups_tick']} wake-ups; "
             f"{per / host['reference_ms']:.4f} reference workloads) -> capacity "
             f"{res['capacity_ticks_s']} agent-ticks/s on {host['cores']} cores; this load needs "
             f"{res['needed_ticks_s']:g}")

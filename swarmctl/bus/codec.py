@@ -280,10 +280,14 @@ def _as_bytes(payload: object) -> bytes:
 
 
 def encode_state(s: AgentState) -> bytes:
-    return _STATE.pack(
-        MAGIC, VERSION, MsgType.STATE, s.id, s.flags, s.seq & 0xFFFFFFFF, s.t,
-        *s.position, *s.velocity,
-    )
+    return pack_state(s.id, s.seq, s.t, s.position, s.velocity, s.flags)
+
+
+def pack_state(agent_id: int, seq: int, t: float, position, velocity, flags: int) -> bytes:
+    """:func:`encode_state` of the fields, without an AgentState (the agent's every tick)."""
+    p, v = position, velocity
+    return _STATE.pack(MAGIC, VERSION, MsgType.STATE, agent_id, flags, seq & 0xFFFFFFFF, t,
+                       p[0], p[1], p[2], v[0], v[1], v[2])
 
 
 def encode_mode(m: ModeCommand) -> bytes:

@@ -19,6 +19,7 @@ a full ring before the loop drained it) show as gaps in a neighbour's sequence n
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -51,11 +52,16 @@ class NeighbourStates:
         self.give_up_before = float("-inf")
         self._rings: list[tuple[int, object]] = []  # (j, Ring) when polled
         self.polls = 0  # wake-ups spent polling (cost accounting)
+        self.yield_first = True  # polled: yield the CPU once before the first timed sleep
+        self.yields = 0  # CPU yields before the first sleep of a wait
         self.expect = 0.001  # s: how long a tick's set usually takes to complete
         self.misses = 0.0  # running share of waits whose first look came too early
 
-    def offer(self, j: int, payload: object) -> None:
-        """Decode one payload that arrived on neighbour j's key; keep it if it is newer."""
+    def offer(self, j: int, payload: object, now: float | None = None,
+              rx_perf: float | None = None) -> None:
+        """Decode one payload that arrived on neighbour j's key; keep it if it is newer.
+        ``now`` / ``rx_perf``: when it was taken (time.time(), time.perf_counter(); read here
+        when not given — a poll reads them once for everything it drains)."""
         try:
             state = decode_state(payload)
         except DecodeError as exc:
@@ -67,7 +73,8 @@ class NeighbourStates:
         if state.id != self.ids[j]:
             self.drops.drop(f"state of agent {state.id} on the key of agent {self.ids[j]}")
             return
-        now = time.time()
+        if now is None:
+            now, rx_perf = time.time(), time.perf_counter()
         if state.t > now + self.max_ahead:
             # one reason text per neighbour, not per value: the reasons stay few under a flood
             self.drops.drop(f"state of agent {state.id} sampled more than {self.max_ahead:g} s "
@@ -79,7 +86,7 @@ class NeighbourStates:
                 return  # out of order: keep the newest
             if state.seq > current[0].seq + 1:
                 self.missed += state.seq - current[0].seq - 1
-        self.slots[j] = (state, time.perf_counter(), now)
+        self.slots[j] = (state, rx_perf, now)
         self.received[j] += 1
         if state.t >= self.need_t and self.all_fresh(self.need_t, self.give_up_before):
             self.complete.set()
@@ -98,9 +105,12 @@ class NeighbourStates:
     def poll(self) -> int:
         """Drain the ring subscribers (polled mode) into the slots; returns the samples taken."""
         taken = 0
+        now = rx_perf = None
         for j, ring in self._rings:
             while (msg := ring.take()) is not None:
-                self.offer(j, msg[1])
+                if now is None:
+                    now, rx_perf = time.time(), time.perf_counter()
+                self.offer(j, msg[1], now, rx_perf)
                 taken += 1
         return taken
 
@@ -110,7 +120,9 @@ class NeighbourStates:
         those never heard or silent since before `give_up_before` (a stale neighbour holds the
         agent anyway, and waiting for it costs polls every tick while a big swarm takes off).
 
-        Polled mode: the first sleep is the usual time the set takes to complete (`expect`),
+        Polled mode: when the first look misses, the CPU is yielded once (``yield_first``:
+        agents woken on the same tick publish meanwhile) and the rings looked at again; then
+        the first sleep is the usual time the set takes to complete (`expect`),
         later ones grow from min_step to max_step, so a tick costs one or two wake-ups when
         the neighbours are on time and few more when they are late. `expect` grows when the
         first look misses and shrinks by 10 % when it finds the set complete, as long as under
@@ -129,6 +141,14 @@ class NeighbourStates:
             return False
         if not self._rings:
             return self.complete.wait(timeout)
+        if self.yield_first:
+            # agents woken on the same tick and runnable on this CPU publish first: their
+            # states may be in by then, without a timed sleep and the wake-up after it
+            os.sched_yield()
+            self.yields += 1
+            self.poll()
+            if self.all_fresh(t_min, give_up_before):
+                return True
         start = time.monotonic()
         deadline = start + timeout
         # a wake-up is expensive in a crowded host's cold caches: sleep about the usual
