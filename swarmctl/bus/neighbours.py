@@ -19,7 +19,6 @@ a full ring before the loop drained it) show as gaps in a neighbour's sequence n
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Sequence
@@ -52,8 +51,6 @@ class NeighbourStates:
         self.give_up_before = float("-inf")
         self._rings: list[tuple[int, object]] = []  # (j, Ring) when polled
         self.polls = 0  # wake-ups spent polling (cost accounting)
-        self.yield_first = True  # polled: yield the CPU once before the first timed sleep
-        self.yields = 0  # CPU yields before the first sleep of a wait
         self.expect = 0.001  # s: how long a tick's set usually takes to complete
         self.misses = 0.0  # running share of waits whose first look came too early
 
@@ -120,9 +117,7 @@ class NeighbourStates:
         those never heard or silent since before `give_up_before` (a stale neighbour holds the
         agent anyway, and waiting for it costs polls every tick while a big swarm takes off).
 
-        Polled mode: when the first look misses, the CPU is yielded once (``yield_first``:
-        agents woken on the same tick publish meanwhile) and the rings looked at again; then
-        the first sleep is the usual time the set takes to complete (`expect`),
+        Polled mode: the first sleep is the usual time the set takes to complete (`expect`),
         later ones grow from min_step to max_step, so a tick costs one or two wake-ups when
         the neighbours are on time and few more when they are late. `expect` grows when the
         first look misses and shrinks by 10 % when it finds the set complete, as long as under
@@ -141,14 +136,6 @@ class NeighbourStates:
             return False
         if not self._rings:
             return self.complete.wait(timeout)
-        if self.yield_first:
-            # agents woken on the same tick and runnable on this CPU publish first: their
-            # states may be in by then, without a timed sleep and the wake-up after it
-            os.sched_yield()
-            self.yields += 1
-            self.poll()
-            if self.all_fresh(t_min, give_up_before):
-                return True
         start = time.monotonic()
         deadline = start + timeout
         # a wake-up is expensive in a crowded host's cold caches: sleep about the usual

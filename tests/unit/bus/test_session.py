@@ -198,20 +198,6 @@ class _Ring:
         return "key", encode(AgentState(self.nid, 1, self.t, (0, 0, 0), (0, 0, 0)))
 
 
-def test_a_state_in_after_a_yield_needs_no_sleep() -> None:
-    from swarmctl.bus.neighbours import NeighbourStates
-
-    ns = NeighbourStates([5])
-    ring = _Ring(5)
-    ns.add_ring(0, ring)
-    ring.next_tick(1.0)
-    ring.every = 1  # in at the second look: the one after the yield
-    assert ns.wait_fresh(1.0, 1.0) and (ns.yields, ns.polls) == (1, 0)
-    ring.next_tick(2.0)
-    ring.every = 2  # later: the yield, then a sleep
-    assert ns.wait_fresh(2.0, 1.0) and (ns.yields, ns.polls) == (2, 1)
-
-
 def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
     from swarmctl.bus.neighbours import NeighbourStates
 
@@ -219,7 +205,6 @@ def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
     ring = _Ring(5)
     ns.add_ring(0, ring)
     ns.expect = 0.004
-    ns.yield_first = False  # the sleeps' adaptation alone
 
     def ticks(first: int, last: int) -> None:
         for tick in range(first, last + 1):
