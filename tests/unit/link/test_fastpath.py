@@ -122,3 +122,34 @@ def test_the_velocity_setpoint_frame_as_before() -> None:
     assert struct.unpack_from("<I", frame, 10)[0] == 5
     with pytest.raises(struct.error):
         encode_setpoint(m, -1, 1, 1, 1, 0, *([0.0] * 11))
+
+
+def test_the_vehicle_decodes_its_position_on_the_fast_path_and_the_rest_with_pymavlink(
+        ) -> None:
+    import socket as so
+
+    from swarmctl.link.config import VehicleConfig
+    from swarmctl.link.frames import Origin
+    from swarmctl.link.vehicle import Vehicle
+    from tests.helpers import free_udp_port
+
+    port = free_udp_port()
+    v = Vehicle(VehicleConfig(url=f"udpin:127.0.0.1:{port}", sysid=3), Origin())
+    tx = _mav(3)
+    with so.socket(so.AF_INET, so.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        try:
+            s.sendto(tx.heartbeat_encode(2, 3, 0, 0, 0).pack(tx), ("127.0.0.1", port))
+            v.wait_until(lambda: v.heartbeats > 0, 2.0, "a heartbeat")  # pymavlink: locks
+            calls = []
+            real = v.mav.decode
+            v.mav.decode = lambda buf: calls.append(1) or real(buf)
+            s.sendto(tx.global_position_int_encode(0, 473977420, 85455940, 490000, 0, 100, 0, 0,
+                                                   0).pack(tx), ("127.0.0.1", port))
+            v.wait_until(lambda: v.position is not None, 2.0, "a position")
+            assert calls == [] and v.velocity == pytest.approx((0.0, 1.0, 0.0))
+            s.sendto(tx.heartbeat_encode(2, 3, 0, 0, 0).pack(tx), ("127.0.0.1", port))
+            v.wait_until(lambda: v.heartbeats > 1, 2.0, "a heartbeat")
+            assert calls == [1]
+        finally:
+            v.close()
