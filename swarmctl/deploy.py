@@ -19,6 +19,7 @@ Paths inside a bundle are relative to it; start.sh changes into its folder first
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import shutil
@@ -191,10 +192,11 @@ def _companion_bundle(plan: RunPlan, c: Companion, root: Path) -> Path:
         # the socket on the control loop's thread, and a cut link (full TCP buffer) blocks the
         # loop until TCP gives up, minutes later; the ordinary one queues and drops
         s = replace(s, run_dir=RECORDS, bus=replace(s.bus, lowlatency=False))
+        if s.vehicle.signing_key:  # the bundle's own copy of its vehicle's signing key
+            _copy_private(Path(s.vehicle.signing_key), root / "security" / "mavlink")
+            s = replace(s, vehicle=replace(
+                s.vehicle, signing_key=f"security/mavlink/{Path(s.vehicle.signing_key).name}"))
         s.write(root / f"agent-{i}.json")
-        key = plan.vehicle_key(i)
-        if key.is_file():
-            _copy_private(key, root / "security" / "mavlink")
     ids = " ".join(map(str, c.agents))
     body = f"""pids=
 for i in {ids}; do $SWARMCTL agent agent-$i.json & pids="$pids $!"; done
@@ -207,7 +209,13 @@ until wait; do :; done
 
 def _vehicles_bundle(plan: RunPlan, root: Path) -> Path:
     root.mkdir()
-    shutil.copyfile(plan.layout.sim_config, root / "sim.json")
+    sim = json.loads(plan.layout.sim_config.read_text())
+    for entry in sim.get("vehicles", []):
+        if isinstance(entry, dict) and entry.get("signing_key"):  # signed links: own copies
+            key = Path(entry["signing_key"])
+            _copy_private(key, root / "security" / "mavlink")
+            entry["signing_key"] = f"security/mavlink/{key.name}"  # against sim.json's folder
+    (root / "sim.json").write_text(json.dumps(sim, indent=1) + "\n")
     args = Launch(plan, quiet=True).sim_args()
     line = _portable(args, plan.run_dir).replace("--run-dir .", "--run-dir records")
     (root / RECORDS).mkdir()

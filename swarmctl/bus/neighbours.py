@@ -54,8 +54,11 @@ class NeighbourStates:
         self.expect = 0.001  # s: how long a tick's set usually takes to complete
         self.misses = 0.0  # running share of waits whose first look came too early
 
-    def offer(self, j: int, payload: object) -> None:
-        """Decode one payload that arrived on neighbour j's key; keep it if it is newer."""
+    def offer(self, j: int, payload: object, now: float | None = None,
+              rx_perf: float | None = None) -> None:
+        """Decode one payload that arrived on neighbour j's key; keep it if it is newer.
+        ``now`` / ``rx_perf``: when it was taken (time.time(), time.perf_counter(); read here
+        when not given — a poll reads them once for everything it drains)."""
         try:
             state = decode_state(payload)
         except DecodeError as exc:
@@ -67,7 +70,8 @@ class NeighbourStates:
         if state.id != self.ids[j]:
             self.drops.drop(f"state of agent {state.id} on the key of agent {self.ids[j]}")
             return
-        now = time.time()
+        if now is None:
+            now, rx_perf = time.time(), time.perf_counter()
         if state.t > now + self.max_ahead:
             # one reason text per neighbour, not per value: the reasons stay few under a flood
             self.drops.drop(f"state of agent {state.id} sampled more than {self.max_ahead:g} s "
@@ -79,7 +83,7 @@ class NeighbourStates:
                 return  # out of order: keep the newest
             if state.seq > current[0].seq + 1:
                 self.missed += state.seq - current[0].seq - 1
-        self.slots[j] = (state, time.perf_counter(), now)
+        self.slots[j] = (state, rx_perf, now)
         self.received[j] += 1
         if state.t >= self.need_t and self.all_fresh(self.need_t, self.give_up_before):
             self.complete.set()
@@ -98,9 +102,12 @@ class NeighbourStates:
     def poll(self) -> int:
         """Drain the ring subscribers (polled mode) into the slots; returns the samples taken."""
         taken = 0
+        now = rx_perf = None
         for j, ring in self._rings:
             while (msg := ring.take()) is not None:
-                self.offer(j, msg[1])
+                if now is None:
+                    now, rx_perf = time.time(), time.perf_counter()
+                self.offer(j, msg[1], now, rx_perf)
                 taken += 1
         return taken
 

@@ -106,6 +106,24 @@ def test_the_vehicles_bundle_sends_to_each_companion(bundles):
     assert "sim --vehicles 8 --config sim.json --run-dir records" in (v / "start.sh").read_text()
 
 
+def test_signed_vehicle_links_get_their_keys_in_both_bundles_by_relative_path(bundles):
+    """The agent and its vehicle hold the same key, each bundle its own copy (0600), named by
+    a path inside the bundle: the folders can be copied to other machines."""
+    out = bundles.out
+    sim = json.loads((out / "vehicles/sim.json").read_text())
+    for e in sim["vehicles"]:
+        i = e["sysid"]
+        assert e["signing_key"] == f"security/mavlink/vehicle-{i}.key"
+        comp = out / ("comp-a" if i <= 4 else "comp-b")
+        s = load_settings(comp / f"agent-{i}.json")
+        assert s.vehicle.signing_key == f"security/mavlink/vehicle-{i}.key"
+        mine, theirs = comp / s.vehicle.signing_key, out / "vehicles" / e["signing_key"]
+        assert mine.read_bytes() == theirs.read_bytes()
+        assert mine.stat().st_mode & 0o077 == 0 and theirs.stat().st_mode & 0o077 == 0
+    other = out / "comp-a/security/mavlink"
+    assert sorted(p.name for p in other.iterdir()) == [f"vehicle-{i}.key" for i in range(1, 5)]
+
+
 def test_start_scripts_are_valid_shell(bundles):
     for script in bundles.out.glob("*/start.sh"):
         r = subprocess.run(["sh", "-n", str(script)], capture_output=True, text=True)
