@@ -44,6 +44,15 @@ RCVBUF = 1 << 18     # bytes (the kernel doubles it): ~500 small datagrams
 STX_V1, STX_V2 = 0xFE, 0xFD
 
 
+def _in_order(last_due: float, delay: float) -> float:
+    """When a datagram delayed by `delay` s from now is due on a link whose previous one is
+    due at `last_due`: never before it. A link (a telemetry radio, a serial line, one UDP
+    route) varies its latency but keeps the order; and MAVLink 2 signing refuses a frame older
+    than the last of its stream as a replay, as ArduPilot and pymavlink do, so a jitter that
+    reordered would drop most low-rate messages (heartbeats, ACKs) of a signed link."""
+    return max(last_due, time.monotonic() + delay)
+
+
 class DelayQueue:
     """Datagrams and frames waiting out their injected latency (one heap for the whole process)."""
 
@@ -110,6 +119,7 @@ class Endpoint:
         self.delays = delays
         self.tlog = tlog
         self.faulty = bool(faults.loss_in or faults.loss_out or faults.latency or faults.jitter)
+        self.due_out = self.due_in = 0.0  # when the newest delayed datagram each way is due
         self.alive = True
         self.sent = 0
         self.received = 0          # frames parsed and handed on
@@ -181,7 +191,8 @@ class Endpoint:
                 return
             delay = f.latency + (self.rng.random() * f.jitter if f.jitter else 0.0)
             if delay > 0:
-                self.delays.push(time.monotonic() + delay, self._send_now, frame, to)
+                self.due_out = _in_order(self.due_out, delay)
+                self.delays.push(self.due_out, self._send_now, frame, to)
                 return
         self._send_now(frame, to)
 
@@ -237,7 +248,8 @@ class Endpoint:
                     continue
                 delay = f.latency + (self.rng.random() * f.jitter if f.jitter else 0.0)
                 if delay > 0:
-                    self.delays.push(time.monotonic() + delay, self._deliver, data, addr, handle)
+                    self.due_in = _in_order(self.due_in, delay)
+                    self.delays.push(self.due_in, self._deliver, data, addr, handle)
                     continue
             self._deliver(data, addr, handle)
         self.throttled_ticks += 1

@@ -120,3 +120,27 @@ def test_garbage_is_counted_and_replies_go_to_one_address():
         other.close()
         client.close()
         ep.close()
+
+
+def test_a_jittery_link_delays_but_never_reorders():
+    """Latency 10 ms + 0..50 ms jitter on frames sent every ms: each arrives 10-60 ms late
+    (or, behind a later-drawn earlier one, when that one is due), always in the order sent."""
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", 0))
+    client.settimeout(1.0)
+    delays = DelayQueue()
+    ep = Endpoint(1, "offboard", 0, client.getsockname()[1], Faults(latency=0.01, jitter=0.05),
+                  np.random.default_rng(3), delays)
+    try:
+        for k in range(60):
+            ep.send(mav.MAVLink_heartbeat_message(6, 8, 0, k, 4, 3).pack(ENC))
+            time.sleep(0.001)
+        while len(delays):
+            delays.run_due(time.monotonic())
+            time.sleep(0.001)
+        got = [mav.MAVLink(None).decode(bytearray(client.recv(4096))).custom_mode
+               for _ in range(60)]
+    finally:
+        ep.close()
+        client.close()
+    assert got == list(range(60))
