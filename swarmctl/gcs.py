@@ -607,8 +607,12 @@ class GroundStation:
         """Whether the run is over for the GCS: every agent says it is down, or its process is
         gone — once landing, or in any phase once every agent has been seen (agents that landed
         on their own failsafe leave nothing to command)."""
+        # a process gone while the mission flies is down only once its loss has been observed
+        # (and acted on: on_agent_lost): its liveliness can drop between this period's
+        # observation and this check (a GCS resumed after a stall gets it all at once)
         down = [(v.status is not None and v.status.phase in DONE_PHASES)
-                or (v.seen_alive and not v.alive) for v in self.agents.values()]
+                or (v.seen_alive and not v.alive and (self.landing or v.lost))
+                for v in self.agents.values()]
         if self.landing:
             return all(down)
         return all(down) and all(v.seen_alive for v in self.agents.values())

@@ -231,3 +231,27 @@ def test_a_restarted_gcs_holds_and_numbers_its_modes_in_a_new_epoch(gcs, tmp_pat
         assert read_events(gcs.options.run_dir, "gcs-restart")
     finally:
         again.recorder.close()
+
+
+def test_processes_gone_mid_period_are_lost_not_a_landed_mission(gcs, monkeypatch):
+    """Every agent's liveliness drops between a period's observation and its end (a GCS resumed
+    after a stall gets them all at once): the mission is not "landed" that period; the next one
+    sees the agents lost and aborts (the outcome stays truthful)."""
+    gcs.apply(gcs.runner.start(time.time()))
+    for i in range(1, 9):
+        _feed(gcs, i)
+    assert gcs.tick() and gcs.tick() and gcs.runner.phase.name == "consensus"
+    observe = gcs.observe
+
+    def observe_then_all_gone(now):
+        obs = observe(now)
+        for v in gcs.agents.values():
+            v.alive = False
+        return obs
+
+    monkeypatch.setattr(gcs, "observe", observe_then_all_gone)
+    assert gcs.tick()  # not over: nobody was seen lost yet
+    monkeypatch.setattr(gcs, "observe", observe)
+    assert not gcs.tick()  # now lost, the mission aborted to land, and nobody is left flying
+    assert [e["agent"] for e in read_events(gcs.options.run_dir, "lost")] == list(range(1, 9))
+    assert any(e.get("abort") for e in read_events(gcs.options.run_dir, "phase"))
