@@ -97,18 +97,18 @@ class Uplink:
                  f"{'own session' if cfg is None else 'client session ' + str(list(cfg.connect))}")
 
     def _on_mode(self, _key: str, payload: bytes) -> None:
-        try:
-            self.mode_inbox.append(decode_mode(payload))
-        except DecodeError as exc:
-            self.drops += 1
-            self.flood("bad mode", f"dropped a malformed mode payload: {exc}")
+        self._queue(self.mode_inbox, decode_mode, payload, "mode")
 
     def _on_command(self, _key: str, payload: bytes) -> None:
+        self._queue(self.cmd_inbox, decode_command, payload, "command")
+
+    def _queue(self, inbox: deque, decode, payload: bytes, what: str) -> None:
+        """Decode on the Zenoh thread and queue for the control loop; count what is malformed."""
         try:
-            self.cmd_inbox.append(decode_command(payload))
+            inbox.append(decode(payload))
         except DecodeError as exc:
             self.drops += 1
-            self.flood("bad command", f"dropped a malformed command payload: {exc}")
+            self.flood(f"bad {what}", f"dropped a malformed {what} payload: {exc}")
 
     def query_current_mode(self) -> None:
         """Ask the GCS for the mode in force and queue its answer (none is normal: the swarm
