@@ -103,7 +103,6 @@ class AgentRuntime:
                               else Command.HOLD, gcs_lost_after=s.gcs_lost_after,
                               gcs_land_after=s.gcs_land_after,
                               reacquire_speed=s.reacquire_speed, avoid=avoid)
-        self._last_near = float("-inf")
         self.realtime = RealtimeLevels(round(1.0 / s.control_period), self.log, s.nice)
         self.loop: ControlLoop | None = None
         self.seq = self.status_seq = 0
@@ -263,12 +262,9 @@ class AgentRuntime:
         if pose:
             self._last_pose = t
         ctl = self.ctl
-        # as often as the nearest non-neighbour needs it (tick-aligned: half a period early)
-        near = self.proximity is not None and bool(ctl.flags & AIRBORNE) and (
-            t - self._last_near >= ctl.avoid.publish_period(ctl.near_gap)
-            - 0.5 * self.s.control_period)
-        if near:
-            self._last_near = t
+        # as often as the nearest non-neighbour needs it, on ticks shared with the others
+        near = self.proximity is not None and bool(ctl.flags & AIRBORNE) and self.proximity.due(
+            t, ctl.avoid.publish_period(ctl.near_gap), self.s.control_period)
         self.up.publish_state(payload, p, pose, near)
 
     # ---------------------------------------------------------------- status

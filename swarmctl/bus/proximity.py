@@ -20,6 +20,13 @@ horizontal columns in 2D and 3D (3D formations are shallow: a vertical split wou
 save few messages). Cost per agent: the vehicles in its block times their publication rate
 (the agent decides its own rate: swarmctl/agent/runtime.py).
 
+Publication ticks (:meth:`ProximityStore.due`): an agent that may wait q ticks between two
+proximity states puts them on the ticks whose index (shared clock / tick period) is a multiple
+of q, never later than q ticks after its previous one. The agents' ticks are aligned on the
+shared clock, so every agent with the same q (all those whose nearest non-neighbour is far:
+``near_period``) puts in the same tick, and the router forwards a cell's states to each
+subscriber together: fewer, fuller TCP segments, fewer wake-ups at the receivers and the router.
+
 Received states are kept newest-per-id; the own echo is skipped, and payloads that are not
 states, states whose id is not the key's (a forged or misrouted key), and states sampled more
 than ``max_ahead`` s in the future are counted in ``drops`` and ignored. A vehicle not heard for
@@ -44,10 +51,11 @@ def cell_of(x: float, y: float, size: float) -> Cell:
     return math.floor(x / size), math.floor(y / size)
 
 
-def block(cell: Cell) -> list[Cell]:
-    """The 3 x 3 cells around `cell`, itself included (row by row)."""
+def block(cell: Cell, span: int = 1) -> list[Cell]:
+    """The (2 span + 1)^2 cells around `cell`, itself included (row by row)."""
     cx, cy = cell
-    return [(cx + a, cy + b) for b in (-1, 0, 1) for a in (-1, 0, 1)]
+    steps = range(-span, span + 1)
+    return [(cx + a, cy + b) for b in steps for a in steps]
 
 
 class ProximityStore:
@@ -58,14 +66,17 @@ class ProximityStore:
     """
 
     def __init__(self, keys: SwarmKeys, own_id: int, radius: float, hysteresis: float = 0.1,
-                 depth: int = 64, forget_after: float = 10.0, max_ahead: float = 1.0) -> None:
+                 depth: int = 64, forget_after: float = 10.0, max_ahead: float = 1.0,
+                 span: int = 1) -> None:
         if not (math.isfinite(radius) and radius > 0):
             raise BusError(f"proximity: sensing radius must be > 0 m, got {radius!r}")
         if not 0 <= hysteresis < 0.5:
             raise BusError(f"proximity: hysteresis must be in [0, 0.5), got {hysteresis!r}")
         self.keys, self.own_id, self.radius = keys, int(own_id), float(radius)
-        self.hysteresis = hysteresis
-        self.cell_size = self.radius / (1.0 - hysteresis)
+        if span not in (1, 2):
+            raise BusError(f"proximity: span must be 1 (3 x 3 cells) or 2 (5 x 5), got {span!r}")
+        self.hysteresis, self.span = hysteresis, span
+        self.cell_size = self.radius / (span - hysteresis)
         self.depth, self.forget_after, self.max_ahead = depth, forget_after, max_ahead
         self.states: dict[int, AgentState] = {}
         self.drops = DropCounter()
@@ -75,6 +86,7 @@ class ProximityStore:
         self.received = 0  # states taken from the rings, own echo excluded
         self.published = 0
         self._bus = None
+        self._last_tick: int | None = None  # tick index of the last own proximity state
 
     # ---------------------------------------------------------------- subscription
     def attach(self, bus) -> ProximityStore:
@@ -103,10 +115,10 @@ class ProximityStore:
             return False
         if self._bus is None:
             raise BusError("proximity: attach(bus) before moving the subscription")
-        wanted = set(block(cell))
+        wanted = set(block(cell, self.span))
         for old in [c for c in self.rings if c not in wanted]:
             self.rings.pop(old).close()
-        for c in block(cell):
+        for c in block(cell, self.span):
             if c not in self.rings:
                 self.rings[c] = self._bus.ring(self.keys.near_cell(c), self.depth)
         self.cell = cell
@@ -121,6 +133,22 @@ class ProximityStore:
         self.cell = None
 
     # ---------------------------------------------------------------- publication
+    def due(self, t: float, period: float, tick: float) -> bool:
+        """Whether the own state goes on the proximity keys in the tick sampled at `t` (shared
+        clock, ticks `tick` s apart and aligned to k x tick), when it may wait at most `period`
+        s (Avoid.publish_period, tick-aligned: half a tick early). With q = ceil(period / tick -
+        1/2) ticks (at least 1), it is due on the first tick whose index is a multiple of q
+        after the previous publication: at most q ticks after it, as a plain "q ticks since the
+        last" rule, and on the same ticks as every other agent with the same q (module
+        docstring). True also marks the tick as published."""
+        n = round(t / tick)
+        q = max(1, math.ceil(period / tick - 0.5))
+        last = self._last_tick
+        if last is not None and n // q <= last // q:
+            return False
+        self._last_tick = n
+        return True
+
     def publish(self, payload: bytes, position: Iterable[float]) -> str:
         """Put the own state (an encoded AgentState) on the key of the cell `position` is in;
         returns the key."""

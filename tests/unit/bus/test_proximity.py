@@ -83,6 +83,10 @@ def test_cell_size_follows_the_radius_and_the_hysteresis() -> None:
         ProximityStore(KEYS, 1, radius=0.0)
     with pytest.raises(BusError, match="hysteresis"):
         ProximityStore(KEYS, 1, radius=1.0, hysteresis=0.5)
+    with pytest.raises(BusError, match="span"):
+        ProximityStore(KEYS, 1, radius=1.0, span=3)
+    assert ProximityStore(KEYS, 1, radius=9.5, span=2).cell_size == pytest.approx(5.0)
+    assert len(block((0, 0), 2)) == 25
 
 
 coord = st.floats(-200, 200, allow_nan=False)
@@ -90,17 +94,19 @@ coord = st.floats(-200, 200, allow_nan=False)
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(coord, coord), min_size=1, max_size=6),
-       st.floats(0, 2 * math.pi), st.floats(0, 1), st.floats(1.0, 20.0))
-def test_every_vehicle_within_the_radius_is_in_the_block(path, angle, frac, radius) -> None:
+       st.floats(0, 2 * math.pi), st.floats(0, 1), st.floats(1.0, 20.0), st.sampled_from([1, 2]))
+def test_every_vehicle_within_the_radius_is_in_the_block(path, angle, frac, radius,
+                                                         span) -> None:
     """Wherever the agent flew before (the hysteresis keeps an older cell), after moving to its
-    current position the block holds the cell of every point within the sensing radius."""
-    store = ProximityStore(KEYS, 1, radius).attach(FakeBus())
+    current position the block holds the cell of every point within the sensing radius, for
+    3 x 3 and 5 x 5 blocks."""
+    store = ProximityStore(KEYS, 1, radius, span=span).attach(FakeBus())
     for x, y in path:
         store.move(x, y)
     x, y = path[-1]
     r = frac * radius
     other = cell_of(x + r * math.cos(angle), y + r * math.sin(angle), store.cell_size)
-    assert other in block(store.cell)
+    assert other in block(store.cell, span)
 
 
 def test_the_subscription_moves_with_hysteresis_three_rings_at_a_time() -> None:
@@ -117,6 +123,40 @@ def test_the_subscription_moves_with_hysteresis_three_rings_at_a_time() -> None:
     assert bus.live == {KEYS.near_cell(c) for c in block((2, 3))}
     store.close()
     assert bus.live == set() and store.cell is None
+
+
+def test_publication_ticks_are_shared_by_agents_with_the_same_wait() -> None:
+    """Agents that became airborne on different ticks put on the same ticks from their second
+    state on, q ticks apart (0.5 s at 20 Hz: every 10th tick of the shared clock)."""
+    tick = 0.05
+    ticks = {}
+    for first in (3, 7, 12):
+        store = ProximityStore(KEYS, 1, radius=9.0)
+        ticks[first] = [n for n in range(first, 60) if store.due(n * tick + 1e-4, 0.5, tick)]
+    assert ticks[3] == [3, 10, 20, 30, 40, 50] and ticks[7] == [7, 10, 20, 30, 40, 50]
+    assert ticks[12] == [12, 20, 30, 40, 50]
+    # a period just over a whole number of ticks rounds like "half a tick early"
+    store = ProximityStore(KEYS, 1, radius=9.0)
+    assert [n for n in range(0, 12) if store.due(n * 0.02, 0.05, 0.02)] == [0, 2, 4, 6, 8, 10]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(0.0, 0.6), min_size=1, max_size=80), st.integers(0, 1000),
+       st.sampled_from([0.02, 0.05, 1 / 30]))
+def test_never_later_than_waiting_the_period_since_the_last_state(periods, start, tick) -> None:
+    """Whatever the wait does from tick to tick (the nearest non-neighbour coming and going),
+    the state is put no later than under the rule "period - half a tick since the last one"
+    that the filter's radius and gap assume (docs/flight-safety.md)."""
+    store = ProximityStore(KEYS, 1, radius=9.0)
+    last = None
+    for k, period in enumerate(periods):
+        n = start + k
+        t = n * tick
+        plain = last is None or (n - last) * tick >= period - 0.5 * tick - 1e-9
+        put = store.due(t, period, tick)
+        assert put or not plain, (n, last, period)
+        if put:
+            last = n
 
 
 def test_reception_keeps_the_newest_state_and_drops_what_is_not_one() -> None:
