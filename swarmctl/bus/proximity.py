@@ -15,7 +15,10 @@ of the swarm frame is cut into square cells of side S, and
 
 Coverage: the agent is at most ``hysteresis x S`` outside its subscription cell, so every point
 within ``(1 - hysteresis) S`` of it lies in the block, and a vehicle's key names the cell of its
-actual position: with ``S = R / (1 - hysteresis)`` every vehicle within R is heard. Cells are
+actual position: with ``S = R / (1 - hysteresis)`` every vehicle within R is heard. With
+``span = 2`` the block is 5 x 5 cells of ``S = R / (2 - hysteresis)`` (same argument, two cells
+each side): it hears the vehicles in 6.9 R^2 instead of 11.1 R^2, for 25 rings and moves twice as
+often (five rings out, five in). Cells are
 horizontal columns in 2D and 3D (3D formations are shallow: a vertical split would add rings and
 save few messages). Cost per agent: the vehicles in its block times their publication rate
 (the agent decides its own rate: swarmctl/agent/runtime.py).

@@ -231,3 +231,13 @@ def test_through_zenoh_a_router_and_client_sessions() -> None:
         time.sleep(0.5)
         assert [s for s in me.sense(None, now=300.0) if s.t == 300.0] == []
         assert me.drops.total == 0
+
+
+def test_a_5x5_block_moves_five_rings_at_a_time() -> None:
+    bus = FakeBus()
+    store = ProximityStore(KEYS, 1, radius=9.5, span=2).attach(bus)  # 5 m cells, 0.5 m hysteresis
+    assert store.move(2.5, 2.5) and store.cell == (0, 0) and len(bus.live) == 25
+    assert not store.move(5.4, 2.5)  # within the hysteresis
+    assert store.move(5.6, 2.5) and store.cell == (1, 0)
+    assert len(bus.declared) == 30 and len(bus.closed) == 5 and len(bus.live) == 25
+    assert set(bus.closed) == {KEYS.near_cell((-2, b)) for b in range(-2, 3)}
