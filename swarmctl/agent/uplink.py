@@ -23,6 +23,11 @@ from swarmctl.bus.proximity import ProximityStore
 from swarmctl.bus.security import SessionSecurity
 from swarmctl.bus.session import Bus, connect
 
+# the proximity subscription's block: 5 x 5 cells of R / 1.9, so an agent hears the vehicles in
+# 6.9 R^2 instead of the 3 x 3 block's 11.1 R^2; a state received costs far more than the 16
+# more (empty) rings polled per tick (docs/performance.md)
+PROXIMITY_SPAN = 2
+
 
 class Uplink:
     """What agent ``settings.id`` publishes and subscribes to; open with ``open(closing)``."""
@@ -39,7 +44,7 @@ class Uplink:
         av = settings.avoidance
         # the vehicles around this one (collision avoidance), by spatial cell
         self.proximity = ProximityStore(self.keys, settings.id, av.radius(settings.max_speed),
-                                        max_ahead=1.0) if av.on else None
+                                        max_ahead=1.0, span=PROXIMITY_SPAN) if av.on else None
 
     def open(self, closing: contextlib.ExitStack) -> float:
         """Open the session, the publishers, subscriptions and liveliness token, then the
