@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "figures": ("swarmctl.commands.figures", "reproduce the paper's figures (and a 3D one)"),
     "sim": ("swarmctl.commands.sim", "run the MAVLink multicopter emulator"),
     "agent": ("swarmctl.commands.agent", "run one formation agent process"),
+    "pod": ("swarmctl.commands.pod", "run several agents in one process (big simulations)"),
     "gcs": ("swarmctl.commands.gcs", "run the ground station process"),
     "router": ("swarmctl.commands.router", "run the swarm's Zenoh router process"),
     "run": ("swarmctl.commands.run", "launch emulator, GCS and agents of a swarm"),

@@ -17,6 +17,7 @@ Each agent's vehicle link is locked to its vehicle's own port (`vehicle.peer`) i
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -31,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from swarmctl.agent.settings import AGENT_RESTARTS
 from swarmctl.bus.config import small_runtime_env
 from swarmctl.config.swarm import Mission, SwarmConfig, default_mission, load_mission, load_swarm
 from swarmctl.errors import SwarmctlError
@@ -50,7 +52,6 @@ PY = sys.executable
 VEHICLE_SIGNING = True
 
 
-AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
 
 
 class LaunchError(SwarmctlError):
@@ -309,15 +310,20 @@ class RunInputs:
 def check_inputs(config_path: str | Path, *, mission_path: str | Path | None = None,
                  mode: str | None = None, duration: float | None = None,
                  design: Design | None = None, insecure: bool = False,
-                 avoid: bool | None = None) -> RunInputs:
+                 avoid: bool | None = None, pod: int | None = None) -> RunInputs:
     """Everything that can fail before anything is written: the config, the mission against
     the design, the control period, the secured bus, the take-off points. ``insecure``: no
     authentication nor access control on the bus (`--insecure`), as the config's
     ``security: {enabled: false}``; ``avoid``: overrides the config's safety.avoid
-    (`--no-avoid`)."""
+    (`--no-avoid`); ``pod``: overrides the config's control.agents_per_process (`--pod`)."""
     config = load_swarm(config_path)
     if avoid is not None:
         config = replace(config, safety=replace(config.safety, avoid=avoid))
+    if pod is not None:
+        if not 1 <= pod <= 64:
+            raise LaunchError(f"--pod {pod}: agents per process must be 1 to 64 (1: one "
+                              "process per agent)")
+        config = replace(config, control=replace(config.control, agents_per_process=pod))
     why_insecure = ("--insecure" if insecure else "" if config.security.enabled
                     else f"{config.source}: security.enabled: false")
     if not why_insecure:
@@ -352,11 +358,12 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
             mode: str | None = None, duration: float | None = None,
             run_dir: str | Path | None = None, design: Design | None = None,
             runs_base: str | Path = "runs", realtime: str = "auto",
-            insecure: bool = False, avoid: bool | None = None) -> RunPlan:
+            insecure: bool = False, avoid: bool | None = None,
+            pod: int | None = None) -> RunPlan:
     """Check the inputs (`check_inputs`), pick free loopback ports and write the run
     directory."""
     inp = check_inputs(config_path, mission_path=mission_path, mode=mode, duration=duration,
-                       design=design, insecure=insecure, avoid=avoid)
+                       design=design, insecure=insecure, avoid=avoid, pod=pod)
     config, n = inp.config, inp.design.n
     root = Path(run_dir) if run_dir else new_run_dir(Path(runs_base), config.name)
     root.mkdir(parents=True, exist_ok=True)
@@ -454,6 +461,16 @@ def neighbour_mesh(plan: RunPlan, i: int, neighbours) -> Any:
     return BusConfig(mode="peer", listen=(ep(i),),
                      connect=(plan.hub, *plan.config.bus.connect, *lower), gossip=False,
                      lowlatency=not plan.tls)
+
+
+def agent_processes(n: int, per_process: int = 1) -> dict[str, tuple[int, ...]]:
+    """The run's agent processes, by supervisor name, and the agent ids each runs: agent-<i>
+    for each agent (the default: one process per agent, as on real drones), or pods pod-<j> of
+    `per_process` consecutive ids (swarmctl/agent/pod.py)."""
+    if per_process <= 1:
+        return {f"agent-{i}": (i,) for i in range(1, n + 1)}
+    return {f"pod-{j + 1}": tuple(range(first, min(first + per_process, n + 1)))
+            for j, first in enumerate(range(1, n + 1, per_process))}
 
 
 def agent_nice(n: int) -> int:
@@ -651,6 +668,11 @@ class Launch:
         self.sup = Supervisor(self.plan.layout.logs)
         self._signalled: str | None = None
 
+    @functools.cached_property
+    def groups(self) -> dict[str, tuple[int, ...]]:
+        """The agent processes by supervisor name, and the agents each runs."""
+        return agent_processes(self.plan.n, self.plan.config.control.agents_per_process)
+
     def say(self, text: str, stream=None) -> None:
         """A progress line on stdout (or `stream`). A terminal that hung up (closed: every write
         fails) must not stop the launcher from landing the swarm: from then on its output goes
@@ -712,8 +734,10 @@ class Launch:
                 args += ["--duration", str(self.plan.duration)]
         return args
 
-    def agent_args(self, i: int) -> list[str]:
-        return [PY, "-m", "swarmctl", "agent", str(self.plan.layout.agent_settings(i))]
+    def agent_args(self, name: str) -> list[str]:
+        """The command of agent process `name`: one agent, or a pod of several."""
+        files = [str(self.plan.layout.agent_settings(i)) for i in self.groups[name]]
+        return [PY, "-m", "swarmctl", "pod" if name.startswith("pod-") else "agent", *files]
 
     # -- waiting
     def _wait_file(self, path: Path, what: str, timeout: float) -> None:
@@ -830,7 +854,7 @@ class Launch:
     def _stop_all(self, outcome: str) -> str:
         """Stop every process (agents first: asked to stop, each lands its vehicle before it
         exits, so they get the landing time), then say what the ground truth shows."""
-        agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
+        agents = list(self.groups)
         self.exits += self.sup.stop_all(timeout=self.land_timeout,
                                         order=[agents, ["gcs"], ["router"]])
         left = vehicles_left_flying(self.plan.run_dir)
@@ -850,20 +874,26 @@ class Launch:
 
         n = self.plan.n
         size = self.wave_size or 2 * (os.cpu_count() or 1)
-        waves = Waves(range(1, n + 1), size, self.wave_patience)
-        self.say(f"starting {n} agents, {size} at a time")
+        names = list(self.groups)
+        waves = Waves(range(len(names)), size, self.wave_patience)
+        per = self.plan.config.control.agents_per_process
+        self.say(f"starting {n} agents, {size} at a time" if per <= 1 else
+                 f"starting {n} agents in {len(names)} pods of up to {per}, {size} pods at a "
+                 "time")
         presence = AgentPresence(client.bus, client.keys)
         last_print = time.monotonic()
         try:
             while True:
                 alive = presence.alive
                 now = time.monotonic()
-                for i in waves.due(now, alive):
+                up = {g for g, name in enumerate(names)
+                      if all(i in alive for i in self.groups[name])}
+                for g in waves.due(now, up):
                     # imports at most at nice 10 (a nice-19 interpreter starts slowly against
                     # a flying swarm); the agent lowers itself to its settings' nice before it
                     # opens its session
-                    self.sup.start(f"agent-{i}", self.agent_args(i), env=small_runtime_env(),
-                                   nice=min(10, agent_nice(n)))
+                    self.sup.start(names[g], self.agent_args(names[g]),
+                                   env=small_runtime_env(), nice=min(10, agent_nice(n)))
                 if waves.done and (len(alive) >= n or now - waves.started_at > self.wave_patience):
                     break
                 for e in self._check_exits():
@@ -880,7 +910,8 @@ class Launch:
         finally:
             presence.close()
         if waves.waited_out:
-            self.say(f"launcher: agent(s) {sorted(waves.waited_out)} took over "
+            late = sorted(i for g in waves.waited_out for i in self.groups[names[g]])
+            self.say(f"launcher: agent(s) {late} took over "
                      f"{self.wave_patience:g} s to come up; started the next wave anyway")
         self.say(f"  agents alive {len(presence.alive)}/{n}")
 
@@ -909,7 +940,7 @@ class Launch:
                 if e.name == "sim":
                     self.stop_reason = f"emulator crashed ({e.describe()})"
                     return "sim-crash"
-                if e.name.startswith("agent-") and e.code != 0:
+                if e.name in self.groups and e.code != 0:
                     if not held:
                         held = True
                         self._hold_after_crash(client, e)
@@ -950,7 +981,7 @@ class Launch:
         real-time agents in flight take the CPU from the ordinary processes still starting (an
         interpreter's imports, the GCS watching their liveliness). Each agent sees the change
         within a second and watches its ticks from then on (agent.scheduling.OverloadWatch)."""
-        pids = [pid for name, pid in self.sup.pids().items() if name.startswith("agent-")]
+        pids = [pid for name, pid in self.sup.pids().items() if name in self.groups]
         said = [realtime(pid, self.plan.realtime) for pid in pids]
         done = sum(x.startswith("SCHED_RR") for x in said)
         refused = sorted({x for x in said if not x.startswith("SCHED_RR")})
@@ -1002,7 +1033,7 @@ class Launch:
 
     def _land(self, client) -> None:
         """Land the swarm through the GCS (or directly if the GCS is gone) and wait, bounded."""
-        agents = [f"agent-{i}" for i in range(1, self.plan.n + 1)]
+        agents = list(self.groups)
         if not any(n in self.sup.running() for n in agents):
             return
         self.say("landing the swarm")

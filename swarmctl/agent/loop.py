@@ -104,6 +104,8 @@ class ControlLoop:
     pose_every: int = 1
     proximity: ProximityPort | None = None
     stats: LoopStats = field(default_factory=LoopStats)
+    _own: tuple[float, float, float] | None = field(default=None, init=False, repr=False)
+    _published: float = field(default=0.0, init=False, repr=False)
 
     def run(self) -> str:
         """Fly; returns why it ended: 'land', 'exit' or 'stop'."""
@@ -118,9 +120,7 @@ class ControlLoop:
             start = clock.time()
             late = start - t_k
             self.realtime.tick_started(k, late, P, self.neighbours.slots)
-            self.controller.overload_flag = self.realtime.overload_flag
-            if late > P:
-                self.stats.overruns += 1
+            if not self.started(late, self.realtime.overload_flag):
                 k = tick_index(start, P)
                 continue
             if self.stopped():
@@ -130,19 +130,41 @@ class ControlLoop:
                 return ended
             k += 1
 
+    def started(self, late: float, overload_flag: int) -> bool:
+        """Account for a tick's start `late` s after its time; False: skip it (over a period
+        late: counted in ``overruns``)."""
+        self.controller.overload_flag = overload_flag
+        if late > self.controller.period:
+            self.stats.overruns += 1
+            return False
+        return True
+
     def tick(self, k: int, t_k: float, late: float) -> str | None:
         """One tick at t_k = k * period; returns why flying ended, or None."""
-        ctl, clock, v = self.controller, self.clock, self.vehicle
+        return self.begin(k, t_k) or self.finish(k, t_k, late, self._published)
+
+    def begin(self, k: int, t_k: float) -> str | None:
+        """The tick's first half: telemetry, the GCS's messages, the own state out; returns
+        why flying ended, or None. A pod (swarmctl/agent/pod.py) runs every member's first half
+        before any second half, as the PublishFirst levels order separate processes."""
+        ctl, v = self.controller, self.vehicle
         v.poll()
         self.drain()
         if ctl.stop_flying:
             return "land" if ctl.land_requested else "exit"
-        own = v.position
+        self._own = v.position
         self.publish(t_k, k % self.pose_every == 0)
-        published = clock.time() - t_k
+        self._published = self.clock.time() - t_k
+        return None
+
+    def finish(self, k: int, t_k: float, late: float, elapsed: float) -> str | None:
+        """The tick's second half, ``elapsed`` s after t_k: wait (until t_k + half a period at
+        most) for the neighbours, step, send, record; returns why flying ended, or None."""
+        ctl, clock, v = self.controller, self.clock, self.vehicle
+        own, published = self._own, self._published
         self.realtime.computing()
         half = ctl.period / 2
-        self.neighbours.wait_fresh(t_k - half, half - published,
+        self.neighbours.wait_fresh(t_k - half, half - elapsed,
                                    give_up_before=t_k - ctl.stale_after)
         snapshot = list(self.neighbours.slots)
         now = clock.time()

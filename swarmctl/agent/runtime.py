@@ -19,6 +19,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -61,13 +62,43 @@ def run_agent(settings: AgentSettings) -> int:
     """Run one agent until it has landed or is told to stop; returns the exit code."""
     if settings.clock_offset:
         offset_wall_clock(settings.clock_offset)
+    runtime = new_runtime(settings)
+    prepare_process(settings.nice, runtime.log)
+    install_stop_signals([runtime.stop])
+    return runtime.run()
+
+
+def new_runtime(settings: AgentSettings, fly: Callable[[ControlLoop], str] | None = None,
+                stop: threading.Event | None = None) -> AgentRuntime:
+    """Agent ``settings.id``'s runtime, its records opened; ``fly`` runs its flight loop (None:
+    on the calling thread, ``ControlLoop.run``; a pod: the pod's shared loop); ``stop``, set,
+    asks it to land and exit (None: its own event)."""
     try:
-        runtime = AgentRuntime(settings)
+        return AgentRuntime(settings, fly, stop)
     except OSError as exc:
         raise AgentError(f"agent {settings.id}: cannot write its records in run_dir "
                          f"{settings.run_dir!r}: {exc.strerror}; pass a writable --run-dir"
                          ) from exc
-    return runtime.run()
+
+
+def prepare_process(nice: int, log: Callable[[str], None]) -> None:
+    """What an agent's process sets once, for every agent it runs: the GIL's switch interval,
+    the SIGHUP when its launcher dies, its niceness."""
+    sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
+    hangup_with_parent()
+    if nice:  # leave the shared emulator / GCS their CPU on a crowded host
+        log(f"priority lowered: {lower_priority(nice)}")
+
+
+def install_stop_signals(stops: Sequence[threading.Event]) -> None:
+    """SIGTERM, SIGINT and SIGHUP ask every agent of this process to stop (land, then exit).
+    Call on the main thread."""
+    def handler(signum, frame) -> None:
+        for stop in stops:
+            stop.set()
+
+    for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(signum, handler)
 
 
 def offset_wall_clock(offset: float) -> None:
@@ -82,8 +113,11 @@ def offset_wall_clock(offset: float) -> None:
 class AgentRuntime:
     """The agent's lifecycle; the control law is ``self.ctl``, the tick loop ``ControlLoop``."""
 
-    def __init__(self, settings: AgentSettings) -> None:
+    def __init__(self, settings: AgentSettings,
+                 fly: Callable[[ControlLoop], str] | None = None,
+                 stop: threading.Event | None = None) -> None:
         s = self.s = settings
+        self._fly_loop = fly or ControlLoop.run
         self.keys = SwarmKeys(s.swarm)
         self.run_dir = Path(s.run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -91,7 +125,7 @@ class AgentRuntime:
         self.flood = Throttled(self.log)  # lines about garbage on the bus, rate-limited
         if (self.run_dir / f"agent-{s.id}.csv").is_file():
             self.log("restart: this agent ran here before; its records are appended to")
-        self.stop = threading.Event()
+        self.stop = stop or threading.Event()
         self.phase = Phase.CONNECTING
         self.up = Uplink(s, self.log, self.flood)
         self.proximity = self.up.proximity
@@ -114,11 +148,7 @@ class AgentRuntime:
 
     # ---------------------------------------------------------------- lifecycle
     def run(self) -> int:
-        sys.setswitchinterval(0.0005)  # Zenoh callbacks wait for the GIL otherwise (~5 ms)
-        hangup_with_parent()
-        if self.s.nice:  # leave the shared emulator / GCS their CPU on a crowded host
-            self.log(f"priority lowered: {lower_priority(self.s.nice)}")
-        self._install_signals()
+        """The lifecycle (the process is prepared: ``run_agent``); returns the exit code."""
         self.startup["process_age_at_run"] = process_age()
         with contextlib.ExitStack() as closing:
             closing.callback(self.log.close)  # the log outlives everything else
@@ -171,13 +201,6 @@ class AgentRuntime:
         except SwarmctlError as exc:
             self.phase = Phase.FAILED
             self.log(f"error while landing after the stop request: {exc}")
-
-    def _install_signals(self) -> None:
-        def handler(signum, frame) -> None:
-            self.stop.set()
-
-        for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
-            signal.signal(signum, handler)
 
     def _check_stop(self) -> None:
         if self.stop.is_set() and self.phase != Phase.LANDING:
@@ -342,7 +365,7 @@ class AgentRuntime:
             log=self.log, records=records, realtime=self.realtime,
             pose_every=max(1, round(s.pose_period / s.control_period)),
             proximity=self.proximity)
-        return self.loop.run()
+        return self._fly_loop(self.loop)
 
     def _land(self) -> None:
         self.phase = Phase.LANDING

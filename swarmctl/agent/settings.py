@@ -25,6 +25,9 @@ from swarmctl.link.frames import Origin
 from swarmctl.schema import SchemaError, invalid, load, setting, settings, to_dict
 
 SCHEMA = "swarmctl.agent/1"
+# restarts of a crashed agent (by the launcher, or in a pod by the pod): its vehicle would hover
+# with nobody to fly it
+AGENT_RESTARTS = 2
 
 
 class AgentError(SwarmctlError):

@@ -36,6 +36,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-avoid", dest="avoid", action="store_false", default=None,
                         help="fly without collision avoidance (the config's safety.avoid), "
                              "e.g. to compare")
+    parser.add_argument("--pod", type=int, metavar="K",
+                        help="K agents per process on one shared control loop (the config's "
+                             "control.agents_per_process; 1 = one process per agent, the "
+                             "default, as on real drones): for big simulations on few cores")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.fault) if args.fault else None
     plan = prepare(args.config, mission_path=args.mission, mode=args.mode,
                    duration=args.duration, run_dir=args.run_dir, realtime=args.realtime,
-                   insecure=args.insecure, avoid=args.avoid)
+                   insecure=args.insecure, avoid=args.avoid, pod=args.pod)
     if faults:
         plan = with_faults(plan, faults)
     code = Launch(plan, quiet=args.quiet).run()

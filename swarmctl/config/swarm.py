@@ -228,6 +228,10 @@ class Control:
     activation_margin: float = setting(0.3, gt=0, units="s",
                                        doc="mode changes take effect this far ahead; "
                                            ">= 5 periods")
+    agents_per_process: int = setting(1, ge=1, le=64,
+                                      doc="1: one process per agent (as on real drones); K > 1: "
+                                          "pods of K agents sharing one process and control "
+                                          "loop, for big simulations on few cores")
 
     def __post_init__(self) -> None:
         period = 1.0 / self.rate_hz
