@@ -1,5 +1,5 @@
 """`swarmctl bench swarm [--sizes 8,20,50,100] [--rate 50] [--hold 15] [--security on|off|both]
-[--avoid on|off|both]`: whole-swarm benchmark.
+[--avoid on|off|both] [--pod K]`: whole-swarm benchmark.
 
 Per size N: a real run (emulator + GCS + N agent processes on this host, Zenoh on loopback,
 MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, then lands. Printed:
@@ -19,6 +19,10 @@ MAVLink over UDP) flies the `form` mode for `--hold` seconds after take-off, the
                 /proc/<pid>/task/*/schedstat, read every second of the steady flight) and the
                 main thread's; the capacity it implies: usable cores / cpu per tick,
                 agent-ticks/s (the load needs N x rate); also in reference workloads
+  pod           agents per process (`--pod K`, `swarmctl run --pod`): 1 = one process per
+                agent (the default); with pods, cpu and MB per agent are a pod's divided by its
+                members, the main thread is the pod's shared loop, and a wake-up to the tick is
+                shared by the members
   host          the CPU model, usable cores and a fixed reference workload's time
                 (swarmctl/bench/host.py), printed first and kept in --out: runs on different
                 days compare through ratios to it
@@ -60,6 +64,7 @@ from swarmctl.bench.host import calibration, capacity, cpu_between, thread_cpu, 
 from swarmctl.formation.document import Design
 
 ROOT = Path(__file__).resolve().parents[2]
+AGENT_PROCESSES = ("agent-", "pod-")  # the launcher's names of agent processes
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -81,6 +86,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--avoid", choices=("on", "off", "both"), default="on",
                         help="collision avoidance on the agents (on: `swarmctl run`'s "
                              "default; both: each size on, then off, to state its cost)")
+    parser.add_argument("--pod", type=int, default=1, metavar="K",
+                        help="agents per process (`swarmctl run --pod`): 1 = one process per "
+                             "agent, the default; K > 1 = pods sharing one control loop")
     parser.add_argument("--formation", action="append", default=[], metavar="FILE",
                         help="formation file to fly for the size equal to its agent count "
                              "(repeatable), instead of the default one for that size")
@@ -166,7 +174,8 @@ class _Sampler(threading.Thread):
                     procs = {}
             if procs and self.active.is_set():
                 self.threads.append((time.time(), {
-                    k: thread_cpu(pid) for k, pid in self.pids.items() if k.startswith("agent-")}))
+                    k: thread_cpu(pid) for k, pid in self.pids.items()
+                    if k.startswith(AGENT_PROCESSES)}))
                 for name, p in procs.items():
                     try:
                         self.cpu.setdefault(name, []).append(p.cpu_percent(None))
@@ -276,23 +285,28 @@ def cpu_per_tick(sampler: _Sampler, csvs: dict[int, dict], t_b: float) -> dict:
             "capacity_ticks_s": round(capacity(per, usable_cores()), 0)}
 
 
-def _wakeups_per_tick(agents_dir: Path, n: int) -> float:
-    """Mean over the agents of 1 + the neighbour waits' sleeps per flown tick (the loop's
-    own sleep to the tick time is the 1), from their exit summaries."""
-    per = []
-    for i in range(1, n + 1):
-        try:
-            s = json.loads((agents_dir / f"agent-{i}.summary.json").read_text())
-        except (OSError, ValueError):
-            continue
-        if s.get("ticks"):
-            per.append(1.0 + s.get("neighbour_polls", 0) / s["ticks"])
-    return round(float(np.mean(per)), 3) if per else math.nan
+def _wakeups_per_tick(agents_dir: Path, groups: dict[str, tuple[int, ...]]) -> float:
+    """Wake-ups per flown agent tick: per process, one a tick for the loop's sleep to the
+    tick time (shared by a pod's members) plus the neighbour waits' sleeps, from the agents'
+    exit summaries."""
+    wakeups = ticks = 0.0
+    for members in groups.values():
+        flown = []
+        for i in members:
+            try:
+                s = json.loads((agents_dir / f"agent-{i}.summary.json").read_text())
+            except (OSError, ValueError):
+                continue
+            flown.append(s.get("ticks") or 0)
+            wakeups += s.get("neighbour_polls", 0)
+        wakeups += max(flown, default=0)
+        ticks += sum(flown)
+    return round(wakeups / ticks, 3) if ticks else math.nan
 
 
 def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
               design: Design, bus: str = "auto", realtime: str = "auto",
-              security: bool = True, avoid: bool = True) -> dict:
+              security: bool = True, avoid: bool = True, pod: int = 1) -> dict:
     from swarmctl.launch import Launch, prepare
     from swarmctl.runrecord import RunLayout, read_csv, read_events, tracks_from_columns
 
@@ -301,7 +315,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     run_dir = (workdir / f"run{n}-{rate:g}-{'sec' if security else 'open'}"
                f"-{'avoid' if avoid else 'noavoid'}")
     plan = prepare(cfg, mode="form", duration=hold, run_dir=run_dir, design=design,
-                   realtime=realtime, insecure=not security, avoid=avoid)
+                   realtime=realtime, insecure=not security, avoid=avoid, pod=pod)
     sampler = _Sampler(RunLayout(run_dir).run_json)
     sampler.start()
     t0 = time.time()
@@ -338,7 +352,7 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
             continue
     e2e = end_to_end_latency(csvs, 1.0 / rate, t_a, t_b)
     cost = cpu_per_tick(sampler, csvs, t_b)
-    cost["wakeups_tick"] = _wakeups_per_tick(lay.agents, n)
+    cost["wakeups_tick"] = _wakeups_per_tick(lay.agents, launch.groups)
     for c in csvs.values():
         sel = (c["t"] >= t_a) & (c["t"] <= t_b)
         lat.append(c["latency"][sel])
@@ -354,7 +368,8 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     late_a = np.concatenate(late) if late else np.array([])
     achieved = ticks / n / span if span > 0 else float("nan")
     degrees = sum(len(a.neighbours) for a in plan.design.agents)
-    agents = [k for k in sampler.cpu if k.startswith("agent-")]
+    agents = [k for k in sampler.cpu if k in launch.groups]
+    per_agent = lambda series: mean([mean(series[k]) / len(launch.groups[k]) for k in agents])
     err = min_sep = float("nan")
     try:
         from swarmctl.formation.shape import shape_error
@@ -373,8 +388,9 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
     mean = lambda xs: float(np.mean(xs)) if xs else float("nan")
     scheduling = "nice"
     if plan.realtime:  # how many agents' overload watch (or a neighbour's) took them out of it
+        logs = lay.logs.glob("pod-*.log") if pod > 1 else lay.agents.glob("agent-*.log")
         left = sum("leaving real-time scheduling" in p.read_text(errors="replace")
-                   for p in lay.agents.glob("agent-*.log"))
+                   for p in logs)
         scheduling = f"SCHED_RR {plan.realtime}" + (f" ({left} left)" if left else "")
     return {
         "n": n, "rate": rate, "h": round(h, 4), "exit": code,
@@ -387,8 +403,9 @@ def bench_one(n: int, rate: float, hold: float, workdir: Path, formation: Path,
         "achieved_hz": round(achieved, 2),
         "old_sample_pct": round(100 * float(np.concatenate(old).mean()), 2) if old else None,
         "scheduling": scheduling,
-        "cpu_agent_pct": round(mean([mean(sampler.cpu[k]) for k in agents]), 1),
-        "rss_agent_mb": round(mean([mean(sampler.rss[k]) for k in agents]), 1),
+        "agents_per_process": pod,
+        "cpu_agent_pct": round(per_agent(sampler.cpu), 1),
+        "rss_agent_mb": round(per_agent(sampler.rss), 1),
         "cpu_sim_pct": round(mean(sampler.cpu.get("sim", [])), 1),
         "cpu_gcs_pct": round(mean(sampler.cpu.get("gcs", [])), 1),
         "cpu_router_pct": round(mean(sampler.cpu.get("router", [])), 1),
@@ -411,7 +428,9 @@ def _loadavg() -> str:
 def _cost_line(res: dict, host: dict) -> str:
     """CPU per agent tick, in ms and in reference workloads, and the capacity it implies."""
     per = res["cpu_tick_ms"]
-    return (f"       cpu/agent tick {per} ms (main thread {res['cpu_tick_main_ms']} ms, "
+    pods = res.get("agents_per_process", 1)
+    return (f"       {f'pods of {pods}: ' if pods > 1 else ''}"
+            f"cpu/agent tick {per} ms (main thread {res['cpu_tick_main_ms']} ms, "
             f"{res['wakeups_tick']} wake-ups; "
             f"{per / host['reference_ms']:.4f} reference workloads) -> capacity "
             f"{res['capacity_ticks_s']} agent-ticks/s on {host['cores']} cores; this load needs "
@@ -451,7 +470,7 @@ def run(args: argparse.Namespace) -> int:
                 [rate, args.rate] if n >= 100 and rate != args.rate else [rate])
                 for sec in both[args.security] for av in both[args.avoid]):
             res = bench_one(n, r, args.hold, base, formation, design, args.bus, args.realtime,
-                            secure, avoid)
+                            secure, avoid, args.pod)
             results.append(res)
             print(f"{n:>4} {r:>5g} {res['achieved_hz']:>6} "
                   f"{res['latency_ms'][0]:>7.2f}/{res['latency_ms'][1]:<7.2f} "

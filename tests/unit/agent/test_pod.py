@@ -165,3 +165,40 @@ def test_check_pod_refuses_mixed_or_repeated_members():
     with pytest.raises(AgentError, match="clock_offset"):
         check_pod([a, _settings(3, clock_offset=0.5)])
     check_pod([a, _settings(2)])
+
+
+class _FakeRuntime:
+    """Stands in for AgentRuntime in run_pod: fails its first `fails` runs."""
+
+    runs: dict[int, int] = {}
+
+    def __init__(self, settings, fly, stop, fails: int) -> None:
+        self.id, self.fails = settings.id, fails
+
+    def run(self) -> int:
+        n = _FakeRuntime.runs[self.id] = _FakeRuntime.runs.get(self.id, 0) + 1
+        if n <= self.fails:
+            raise RuntimeError(f"agent {self.id} crash {n}")
+        return 0
+
+
+@pytest.mark.parametrize("fails, code", [(0, 0), (2, 0), (3, 1)])
+def test_run_pod_restarts_a_crashed_member_up_to_the_limit(monkeypatch, fails, code):
+    import io
+
+    import swarmctl.agent.runtime as runtime
+    from swarmctl.agent.pod import run_pod
+    from swarmctl.agent.settings import AGENT_RESTARTS
+
+    _FakeRuntime.runs = {}
+    monkeypatch.setattr(runtime, "prepare_process", lambda nice, log: None)
+    monkeypatch.setattr(runtime, "install_stop_signals", lambda stops: None)
+    monkeypatch.setattr(runtime, "new_runtime", lambda s, fly, stop: _FakeRuntime(
+        s, fly, stop, fails if s.id == 1 else 0))
+    out = io.StringIO()
+    assert run_pod([_settings(1), _settings(2)], out=out) == code
+    assert _FakeRuntime.runs == {1: min(fails, AGENT_RESTARTS) + 1, 2: 1}
+    said = out.getvalue()
+    assert said.count("starting it again to take over its vehicle") == min(fails,
+                                                                           AGENT_RESTARTS)
+    assert ("agents [1] failed" in said) == (code == 1)
