@@ -157,6 +157,13 @@ class ControlLoop:
         self._published = self.clock.time() - t_k
         return None
 
+    def ready(self, t_k: float) -> bool:
+        """Whether every neighbour's state for tick t_k is in (or given up on), without
+        waiting: what the neighbour wait of ``finish`` would find now."""
+        ctl = self.controller
+        return self.neighbours.wait_fresh(t_k - ctl.period / 2, 0.0,
+                                          give_up_before=t_k - ctl.stale_after)
+
     def finish(self, k: int, t_k: float, late: float, elapsed: float) -> str | None:
         """The tick's second half, ``elapsed`` s after t_k: wait (until t_k + half a period at
         most) for the neighbours, step, send, record; returns why flying ended, or None."""

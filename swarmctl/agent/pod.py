@@ -47,6 +47,10 @@ class SharedLoop:
     ('land', 'exit', 'stop'), or raises what its tick raised; ``run(alive)`` (the main thread)
     ticks until ``alive()`` is false and no member flies."""
 
+    # s: the sleeps while no member's neighbours are in grow by `first_step` up to `max_step`
+    # (a state found up to max_step late; a pod's wake-up is shared by its members)
+    first_step, max_step = 0.0005, 0.002
+
     def __init__(self, period: float, realtime: RealtimeLevels, clock: Clock | None = None,
                  idle_wait: float = 0.05) -> None:
         self.period = period
@@ -103,9 +107,8 @@ class SharedLoop:
             k += 1
 
     def tick(self, k: int, t_k: float, late: float) -> None:
-        """Every member's first half, then every second half; members whose flight ended
-        leave."""
-        clock = self.clock
+        """Every member's first half, then the second halves in the order the members'
+        neighbour states complete; members whose flight ended leave."""
         flying = []
         for m in self.members:
             if m.loop.stopped():
@@ -113,11 +116,37 @@ class SharedLoop:
             elif not self._half(m, m.loop.begin, k, t_k):
                 flying.append(m)
         self.realtime.computing()
-        for m in flying:
-            self._half(m, m.loop.finish, k, t_k, late, clock.time() - t_k)
+        self._finish_when_ready(flying, k, t_k, late)
         self.realtime.publishing()
         self.ticks += 1
         self.members = [m for m in self.members if not m.done.is_set()]
+
+    def _finish_when_ready(self, pending: list[_Member], k: int, t_k: float,
+                           late: float) -> None:
+        """Second halves: each member as soon as its neighbours' states are in, so none
+        waits behind a member whose neighbours are late (the state-to-setpoint time stays
+        short); sleeping only when no member is ready, until half a period after t_k, when
+        the rest decide with what they have (a stale neighbour holds them)."""
+        clock = self.clock
+        deadline = t_k + self.period / 2
+        step = self.first_step
+        while pending:
+            waiting = []
+            for m in pending:
+                if m.loop.ready(t_k):
+                    self._half(m, m.loop.finish, k, t_k, late, clock.time() - t_k)
+                else:
+                    waiting.append(m)
+            if len(waiting) == len(pending):  # nobody was ready
+                left = deadline - clock.time()
+                if left <= 0:
+                    for m in waiting:
+                        self._half(m, m.loop.finish, k, t_k, late, clock.time() - t_k)
+                    return
+                clock.sleep(min(step, left))
+                self.wakeups += 1
+                step = min(step + self.first_step, self.max_step)
+            pending = waiting
 
     def _half(self, m: _Member, half: Callable[..., str | None], *args) -> bool:
         """Run one half tick of member m; True when its flight ended (or its tick raised)."""

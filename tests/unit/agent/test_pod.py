@@ -22,19 +22,31 @@ from tests.unit.agent.test_loop import (
 )
 
 
-def member_loop(tmp_path, clock, i: int, order: list, stop_after: int = 20, period=P):
+def member_loop(tmp_path, clock, i: int, order: list, stop_after: int = 20, period=P,
+                arrive: float = 0.0):
+    """Member i's loop on the fake clock; its neighbours' states of tick t are in from
+    t + ``arrive``; ``order`` gets ('begin', i) at each publish, ('finish', i) at each send."""
     vehicle = FakeVehicle(clock, position=(float(i), 0.0, 5.0))
-    ns = FakeNeighbours(clock, {2: (float(i) + 1.0, 0.0, 5.0), 3: (float(i), 1.0, 5.0)})
+    ns = FakeNeighbours(clock, {2: (float(i) + 1.0, 0.0, 5.0), 3: (float(i), 1.0, 5.0)},
+                        delay=0.0)
     ctl = square_controller()
     if period != P:
         ctl.period = period
-    base_wait = ns.wait_fresh
+    base_wait, base_send = ns.wait_fresh, vehicle.send_velocity
 
-    def wait_fresh(*args, **kw):
+    def wait_fresh(t_min, timeout, give_up_before=float("-inf")):
+        t_tick = t_min + P / 2
+        if clock.t < t_tick + arrive:
+            clock.sleep(min(timeout, t_tick + arrive - clock.t))
+        if clock.t < t_tick + arrive:
+            return False
+        return base_wait(t_min, 0.0, give_up_before)
+
+    def send(*v):
         order.append(("finish", i))
-        return base_wait(*args, **kw)
+        return base_send(*v)
 
-    ns.wait_fresh = wait_fresh
+    ns.wait_fresh, vehicle.send_velocity = wait_fresh, send
 
     def publish(t, pose):
         order.append(("begin", i))
@@ -87,6 +99,26 @@ def test_members_tick_together_one_wakeup_per_tick_first_halves_first(tmp_path):
     assert shared.wakeups == shared.ticks == 21  # 20 flown, the 21st finds them stopped
     assert all(len(lp.vehicle.sent) == 20 for lp in loops)
     assert all(lp.stats.overruns == 0 for lp in loops)
+
+
+def test_second_halves_run_as_the_members_neighbours_complete(tmp_path):
+    """Member 1's neighbours are late (in 5 ms), member 2's are in: member 2 sends first, and
+    member 1 sends once its states are in, after sleeps of the shared loop only."""
+    clock, order = FakeClock(), []
+    late, v_late = member_loop(tmp_path, clock, 1, order, arrive=0.005)
+    on_time, _ = member_loop(tmp_path, clock, 2, order)
+    shared = SharedLoop(P, RealtimeLevels(round(1 / P), lambda _t: None), clock,
+                        idle_wait=0.001)
+    fly_all(shared, [late, on_time], together=True)
+    sends = [i for kind, i in order if kind == "finish"]
+    assert sends[:4] == [2, 1, 2, 1]
+    rows = late.records
+    rows.close()
+    head, *lines = (tmp_path / "agent-1.csv").read_text().splitlines()
+    col = head.split(",").index("sent")
+    sent_ms = [float(r.split(",")[col]) * 1e3 for r in lines]
+    assert all(5.0 <= ms <= 7.0 for ms in sent_ms), sent_ms  # 5 ms + the sleeps' granularity
+    assert len(v_late.sent) == 20
 
 
 def test_late_joiner_and_early_leaver_fly_their_own_ticks(tmp_path):
