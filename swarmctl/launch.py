@@ -372,7 +372,8 @@ def prepare(config_path: str | Path, *, mission_path: str | Path | None = None,
     bus_ports = tuple(free_tcp_ports(n)) if config.bus.mode == "peer" else ()
     udp = free_udp_ports(2 * n)  # the agents' link ports, then each vehicle's own
     plan = RunPlan(config, inp.mission, inp.design, root, hub, inp.homes, tuple(udp[:n]),
-                   duration, bus_ports, agent_realtime(realtime, n, config.control.rate_hz),
+                   duration, bus_ports, agent_realtime(realtime, n, config.control.rate_hz,
+                                                 config.control.agents_per_process),
                    tuple(udp[n:]), inp.insecure)
     write_run_dir(plan, config_path, inp.mission_file)
     return plan
@@ -487,21 +488,25 @@ REALTIME_FROM = 50  # agents: below this the ordinary scheduler keeps the latenc
 # tick costs (docs/performance.md) about 80 % of a core: more real-time work than the CPUs can
 # do starves every ordinary process (the GCS, agents still starting)
 REALTIME_TICKS_PER_CPU = 1000
+# the same with the agents in pods (swarmctl/agent/pod.py), whose tick costs about half as much
+POD_REALTIME_TICKS_PER_CPU = 1500
 
 
-def agent_realtime(choice: str, n: int, rate_hz: float = 20.0) -> int:
+def agent_realtime(choice: str, n: int, rate_hz: float = 20.0, per_process: int = 1) -> int:
     """The agents' real-time priority for `--realtime` `choice` (0 = ordinary scheduling).
 
     auto: SCHED_RR priority 1 from REALTIME_FROM agents, when n x rate_hz fits the CPUs
-    (REALTIME_TICKS_PER_CPU) and this host allows it, else off (the nice levels above still
-    apply); on: always, refused when the host does not allow it; off: never. In flight an
-    agent that cannot keep its ticks leaves real-time scheduling and its neighbours follow
-    (agent.OverloadWatch). The emulator runs one level above the agents (its telemetry feeds
-    all of them); the GCS stays an ordinary process below both (monitoring must never delay a
-    control tick, and the GCS receives every agent's pose in bursts)."""
+    (REALTIME_TICKS_PER_CPU; POD_REALTIME_TICKS_PER_CPU for pods) and this host allows it, else
+    off (the nice levels above still apply); on: always, refused when the host does not allow
+    it; off: never. In flight an agent that cannot keep its ticks leaves real-time scheduling
+    and its neighbours follow (agent.OverloadWatch). The emulator runs one level above the
+    agents (its telemetry feeds all of them); the GCS stays an ordinary process below both
+    (monitoring must never delay a control tick, and the GCS receives every agent's pose in
+    bursts)."""
     if choice not in ("auto", "on", "off"):
         raise LaunchError(f"--realtime {choice!r}: expected auto, on or off")
-    fits = n * rate_hz <= REALTIME_TICKS_PER_CPU * (os.cpu_count() or 1)
+    budget = POD_REALTIME_TICKS_PER_CPU if per_process > 1 else REALTIME_TICKS_PER_CPU
+    fits = n * rate_hz <= budget * (os.cpu_count() or 1)
     if choice == "off" or (choice == "auto" and (n < REALTIME_FROM or not fits)):
         return 0
     refusal = realtime_refusal()

@@ -173,6 +173,10 @@ def test_realtime_choice_auto_from_50_agents_on_refused_clearly(monkeypatch):
     # more agent ticks than 2 CPUs can take under real-time scheduling: ordinary scheduling
     assert launch.agent_realtime("auto", 100, 50.0) == 0
     assert launch.agent_realtime("auto", 50, 50.0) == 0
+    # pods tick at about half the cost: 100 x 30 fits 2 CPUs, 100 x 50 still does not
+    assert launch.agent_realtime("auto", 100, 30.0, per_process=10) == 1
+    assert launch.agent_realtime("auto", 100, 30.0) == 0
+    assert launch.agent_realtime("auto", 100, 50.0, per_process=10) == 0
     assert launch.agent_realtime("on", 100, 50.0) == 1  # the user's choice wins
     assert launch.agent_realtime("on", 8) == 1 and launch.agent_realtime("off", 100) == 0
     monkeypatch.setattr(launch, "realtime_refusal", lambda: "Operation not permitted")
