@@ -198,8 +198,15 @@ def _companion_bundle(plan: RunPlan, c: Companion, root: Path) -> Path:
                 s.vehicle, signing_key=f"security/mavlink/{Path(s.vehicle.signing_key).name}"))
         s.write(root / f"agent-{i}.json")
     ids = " ".join(map(str, c.agents))
+    per = plan.config.control.agents_per_process
+    if per <= 1:
+        start = f'for i in {ids}; do $SWARMCTL agent agent-$i.json & pids="$pids $!"; done'
+    else:  # pods of `per` of this companion's agents (control.agents_per_process)
+        pods = [c.agents[k:k + per] for k in range(0, len(c.agents), per)]
+        start = "\n".join("$SWARMCTL pod " + " ".join(f"agent-{i}.json" for i in pod)
+                          + ' & pids="$pids $!"' for pod in pods)
     body = f"""pids=
-for i in {ids}; do $SWARMCTL agent agent-$i.json & pids="$pids $!"; done
+{start}
 trap 'kill -TERM $pids 2>/dev/null' INT TERM HUP
 until wait; do :; done
 """

@@ -192,3 +192,18 @@ def test_insecure_bundles_hold_no_secrets_and_say_so(tmp_path):
     assert load_settings(b.out / "comp-a/agent-1.json").credentials is None
     assert "--credentials" not in (b.out / "ground/start.sh").read_text()
     assert "WARNING: no security (--insecure)" in describe(b)
+
+
+def test_a_companion_runs_its_agents_in_pods_when_the_config_asks(tmp_path):
+    cfg = tmp_path / "pods.yaml"
+    text = (ROOT / "configs/demo8.yaml").read_text()
+    cfg.write_text(text.replace("control:\n", "control:\n  agents_per_process: 3\n", 1)
+                   .replace("formation: paper8.yaml", f"formation: {ROOT}/configs/paper8.yaml")
+                   .replace("mission: missions/demo.yaml",
+                            f"mission: {ROOT}/configs/missions/demo.yaml"))
+    b = prepare_bundles(cfg, _hosts(tmp_path), tmp_path / "out")
+    script = (b.out / "comp-a/start.sh").read_text()
+    assert "$SWARMCTL pod agent-1.json agent-2.json agent-3.json &" in script
+    assert "$SWARMCTL pod agent-4.json &" in script and "$SWARMCTL agent" not in script
+    r = subprocess.run(["sh", "-n", str(b.out / "comp-a/start.sh")], capture_output=True)
+    assert r.returncode == 0, r.stderr
