@@ -843,9 +843,9 @@ class Launch:
         return "vehicles-left"
 
     def _start_agents(self, client) -> None:
-        """Start the agents in waves: the next wave once the previous one's liveliness tokens
-        are up (its interpreters have imported and opened their sessions), so the imports
-        never starve the emulator and the GCS; progress is shown."""
+        """Start the agents a few at a time (Waves: at most `size` started and not yet
+        showing their liveliness tokens, i.e. interpreters importing and opening their
+        sessions), so the imports never starve the emulator and the GCS; progress is shown."""
         from swarmctl.bus.presence import AgentPresence
 
         n = self.plan.n

@@ -157,9 +157,11 @@ def _killpg(pid: int, sig: int) -> None:
 
 @dataclass
 class Waves:
-    """Start items a few at a time: the next wave once every member of the current one is
-    ready (or after `patience` s), so N interpreters importing at once (~0.25 s of CPU each)
-    never starve the emulator and the ground station they all depend on.
+    """Start items a few at a time: at most `size` started and not yet ready at once, so N
+    interpreters importing at once (~0.25 s of CPU each) never starve the emulator and the
+    ground station they all depend on. A sliding window: the next item starts as soon as one
+    in the window is ready (or has had `patience` s), so a slow starter holds one place of the
+    window, not a whole wave.
 
     Pure bookkeeping (the caller starts the processes and says who is ready): `due(now, ready)`
     returns the items to start now; `done` once every item has been handed out.
@@ -168,9 +170,9 @@ class Waves:
     items: Sequence[int]
     size: int = 4
     patience: float = 10.0
-    current: list[int] = field(default_factory=list)
-    started_at: float = float("-inf")
-    waited_out: list[int] = field(default_factory=list)  # items a wave stopped waiting for
+    starting: dict[int, float] = field(default_factory=dict)  # started, not ready: item -> t
+    started_at: float = float("-inf")  # the latest hand-out
+    waited_out: list[int] = field(default_factory=list)  # items the window stopped waiting for
     _next: int = 0
 
     def __post_init__(self) -> None:
@@ -187,13 +189,14 @@ class Waves:
         return self._next
 
     def due(self, now: float, ready: Collection[int]) -> list[int]:
-        if self.done:
-            return []
-        missing = [i for i in self.current if i not in ready]
-        if missing and now - self.started_at < self.patience:
-            return []
-        self.waited_out += missing
-        wave = self.items[self._next:self._next + self.size]
-        self._next += len(wave)
-        self.current, self.started_at = wave, now
-        return wave
+        for i, t in list(self.starting.items()):
+            if i in ready or now - t >= self.patience:
+                del self.starting[i]
+                if i not in ready:
+                    self.waited_out.append(i)
+        batch = self.items[self._next:self._next + self.size - len(self.starting)]
+        self._next += len(batch)
+        self.starting.update((i, now) for i in batch)
+        if batch:
+            self.started_at = now
+        return batch

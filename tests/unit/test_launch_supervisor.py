@@ -7,6 +7,7 @@ import sys
 import time
 
 import psutil
+import pytest
 
 from swarmctl.supervise import Supervisor
 
@@ -84,23 +85,31 @@ def test_child_env_and_duplicate_names(tmp_path):
     sup.stop_all()
 
 
-def test_waves_start_bounded_groups_and_wait_for_the_previous_one():
+def test_waves_keep_at_most_size_starting_and_refill_as_each_one_is_ready():
     from swarmctl.supervise import Waves
 
-    w = Waves(range(1, 11), size=4, patience=5.0)
+    w = Waves(range(1, 12), size=4, patience=5.0)
     assert w.due(0.0, set()) == [1, 2, 3, 4]
-    assert w.due(1.0, {1, 2, 3}) == []  # 4 not up yet: the next wave waits
-    assert w.due(2.0, {1, 2, 3, 4}) == [5, 6, 7, 8]
-    assert w.due(2.1, {1, 2, 3, 4}) == []
-    # a wave that does not come up within `patience` is waited out (and reported)
-    assert w.due(7.2, {1, 2, 3, 4, 5, 6, 7}) == [9, 10]
-    assert w.waited_out == [8] and w.done and w.handed_out == 10
-    assert w.due(99.0, set(range(1, 11))) == []
+    assert w.due(0.5, set()) == []  # the window is full: nothing more starts
+    assert w.due(1.0, {1, 2, 3}) == [5, 6, 7]  # 4 not up yet: it holds one place only
+    assert sorted(w.starting) == [4, 5, 6, 7] and w.started_at == 1.0
+    assert w.due(1.1, {1, 2, 3}) == []
+    # an item not ready within `patience` of its own start is waited out (and reported)
+    assert w.due(5.5, {1, 2, 3, 5, 6}) == [8, 9, 10]
+    assert w.waited_out == [4] and not w.done and w.handed_out == 10
+    assert w.due(5.9, {1, 2, 3, 5, 6}) == []  # 7 (started at 1.0) still has its patience
+    assert w.due(5.9, {1, 2, 3, 5, 6, 8}) == [11]
+    assert w.done and w.handed_out == 11 and w.due(99.0, set(range(1, 12))) == []
+    assert w.waited_out == [4]  # items handed out all, 7 ... 11 are not waited for any more
     started: list[int] = []
     w2 = Waves([3, 1, 2], size=1)
-    for t in range(5):  # every item is handed out exactly once, in order
-        started += w2.due(float(t), set(started))
+    for t in range(5):  # every item is handed out exactly once, in order, one at a time
+        due = w2.due(float(t), set(started))
+        assert len(due) <= 1
+        started += due
     assert started == [3, 1, 2]
+    with pytest.raises(ValueError, match="wave size must be >= 1"):
+        Waves([1], size=0)
 
 
 def test_renice_lowers_every_thread_and_the_autogroup_of_a_child(tmp_path):
