@@ -120,6 +120,7 @@ class AgentRuntime:
             self.log(f"priority lowered: {lower_priority(self.s.nice)}")
         self._install_signals()
         self.startup["process_age_at_run"] = process_age()
+        self.startup["cpu_at_run"] = time.process_time()  # the interpreter and the imports
         with contextlib.ExitStack() as closing:
             closing.callback(self.log.close)  # the log outlives everything else
             try:
@@ -147,10 +148,14 @@ class AgentRuntime:
         self.up.query_current_mode()
         self._drain_inboxes()
         self.startup["ready"] = time.perf_counter() - t0
+        self.startup["cpu_at_ready"] = time.process_time()
         self._wait_neighbours()
+        self.startup["neighbours"] = time.perf_counter() - t0
         if self.s.realtime:  # flight on: the control tick must not queue behind others
             self.realtime.start(self.s.realtime)
         self._takeoff()
+        self.startup["airborne"] = time.perf_counter() - t0
+        self.startup["cpu_at_airborne"] = time.process_time()
         records = closing.enter_context(contextlib.closing(
             TickLog(self.run_dir / f"agent-{self.s.id}.csv", self.s.row.neighbours)))
         ended = self._fly(records)
