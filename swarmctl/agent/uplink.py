@@ -46,11 +46,7 @@ class Uplink:
         proximity keys; returns the seconds the session took to open."""
         t0 = time.perf_counter()
         security = self._security()
-        # a quick open (~0.5 s less of every agent's start-up): the first message that must
-        # arrive, the current-mode query, follows the vehicle connect (a heartbeat later or
-        # more); the status repeats, the liveliness token and subscriptions are declarations
-        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}", security=security,
-                                 quick_open=True)
+        self.bus = bus = connect(self.s.bus, what=f"agent {self.s.id}", security=security)
         closing.callback(bus.close)
         opened = time.perf_counter() - t0
         keys, i = self.keys, self.s.id
@@ -92,7 +88,7 @@ class Uplink:
         bus = self.bus
         if cfg is not None:
             bus = connect(cfg, what=f"agent {self.s.id} (proximity keys)",
-                          security=self._security(second_session=True), quick_open=True)
+                          security=self._security(second_session=True))
             closing.callback(bus.close)
         self.proximity.attach(bus)
         self.log(f"collision avoidance on: d_safe {self.s.avoidance.d_safe:g} m, sensing "

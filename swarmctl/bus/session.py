@@ -214,23 +214,12 @@ def _quietly(close: Callable[[], None]) -> None:
 
 
 def connect(config: BusConfig, check: bool = True, what: str = "the bus",
-            security: SessionSecurity | None = None, quick_open: bool = False) -> Bus:
+            security: SessionSecurity | None = None) -> Bus:
     """Open a session (the caller closes it: prefer ``with open_bus(...)``). With ``check`` and
     connect endpoints, wait up to ``connect_timeout`` for a remote session. ``security``: this
     process's identity (credentials, TLS, access control; swarmctl/bus/security.py); a refusal
-    names the identity, its files and the fix.
-
-    ``quick_open``: do not let Zenoh hold the open (up to ``scouting/delay``, 500 ms) until
-    every connect endpoint's link is up and the remote sessions' initial declarations are in;
-    a swarmctl router always costs the whole 500 ms, and so does a remote peer slow to answer
-    on a crowded host. The links still come up (``check`` still waits for one remote). Only
-    for a session whose first message that must arrive comes well after the open: a put or
-    query right after a quick open may find no route yet (its own declarations, like a
-    liveliness token, reach the remotes as their links come up)."""
+    names the identity, its files and the fix."""
     conf = config.zenoh_config()
-    if quick_open:
-        conf.insert_json5("open/return_conditions/connect_scouted", "false")
-        conf.insert_json5("open/return_conditions/declares", "false")
     if security is not None:
         security.apply(conf)
     try:

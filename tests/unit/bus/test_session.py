@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import threading
 import time
@@ -15,7 +14,7 @@ from swarmctl.bus.errors import BusError
 from swarmctl.bus.keys import SwarmKeys
 from swarmctl.bus.neighbours import subscribe_neighbours
 from swarmctl.bus.presence import AgentPresence
-from swarmctl.bus.session import connect, open_bus
+from swarmctl.bus.session import open_bus
 from tests.helpers import free_tcp_port
 
 
@@ -224,29 +223,3 @@ def test_first_look_delay_shrinks_while_early_looks_rarely_miss() -> None:
     ticks(31, 33)
     assert ns.expect == held
 
-
-
-def test_a_quick_open_still_links_declares_and_queries() -> None:
-    """quick_open (the agents' sessions): the check still sees the router linked; the
-    session's own declarations (token, subscription) and a query made after it work as with
-    an ordinary open, both ways through the router."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    keys = SwarmKeys("unit")
-    peer = BusConfig(mode="peer", connect=(ep,), gossip=False, lowlatency=True)
-    with open_bus(BusConfig(mode="router", listen=(ep,))) as router, \
-            open_bus(BusConfig(mode="client", connect=(ep,))) as gcs:
-        gcs.queryable(keys.mode, lambda _payload: b"current")
-        with contextlib.closing(connect(peer, what="agent 7", quick_open=True)) as agent:
-            assert agent.remotes().routers  # linked when connect returns (the check)
-            agent.token(keys.alive_agent(7))
-            got: list[bytes] = []
-            agent.subscribe(keys.mode, lambda _k, payload: got.append(payload))
-            assert gcs.present(keys.alive_agent(7), timeout=5.0)
-            deadline = time.monotonic() + 10
-            replies: list[bytes] = []
-            while not (got and replies) and time.monotonic() < deadline:
-                gcs.put(keys.mode, b"mode")
-                replies = replies or agent.query(keys.mode, timeout=0.5)
-                time.sleep(0.05)
-            assert got[0] == b"mode" and replies == [b"current"]
-        assert router is not None
