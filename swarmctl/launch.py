@@ -37,7 +37,7 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
 from swarmctl.modes import FORM, POSE, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
-from swarmctl.supervise import Exit, Supervisor, Waves
+from swarmctl.supervise import Exit, HostIdle, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
@@ -51,6 +51,7 @@ VEHICLE_SIGNING = True
 
 
 AGENT_RESTARTS = 2  # per agent: a crashed agent's vehicle would hover with nobody to fly it
+IDLE_SAMPLE = 0.5  # s between the samples of the host's idle CPU that size the start-up window
 
 
 class LaunchError(SwarmctlError):
@@ -850,14 +851,23 @@ class Launch:
 
         n = self.plan.n
         size = self.wave_size or 2 * (os.cpu_count() or 1)
-        waves = Waves(range(1, n + 1), size, self.wave_patience)
-        self.say(f"starting {n} agents, {size} at a time")
+        # wider (up to twice) while the host has idle CPU (Waves.adapt)
+        waves = Waves(range(1, n + 1), size, self.wave_patience,
+                      widest=size if self.wave_size else 2 * size)
+        self.say(f"starting {n} agents, {size} at a time"
+                 + (f" (up to {waves.widest} on an idle host)" if waves.widest > size else ""))
         presence = AgentPresence(client.bus, client.keys)
+        idle, last_sample = HostIdle(), time.monotonic()
         last_print = time.monotonic()
         try:
             while True:
                 alive = presence.alive
                 now = time.monotonic()
+                if now - last_sample >= IDLE_SAMPLE:
+                    last_sample = now
+                    cores = idle.sample()
+                    if cores is not None:
+                        waves.adapt(cores)
                 for i in waves.due(now, alive):
                     # imports at most at nice 10 (a nice-19 interpreter starts slowly against
                     # a flying swarm); the agent lowers itself to its settings' nice before it
