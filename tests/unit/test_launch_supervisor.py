@@ -7,6 +7,7 @@ import sys
 import time
 
 import psutil
+import pytest
 
 from swarmctl.supervise import Supervisor
 
@@ -84,23 +85,75 @@ def test_child_env_and_duplicate_names(tmp_path):
     sup.stop_all()
 
 
-def test_waves_start_bounded_groups_and_wait_for_the_previous_one():
+def test_waves_keep_at_most_size_starting_and_refill_as_each_one_is_ready():
     from swarmctl.supervise import Waves
 
-    w = Waves(range(1, 11), size=4, patience=5.0)
+    w = Waves(range(1, 12), size=4, patience=5.0)
     assert w.due(0.0, set()) == [1, 2, 3, 4]
-    assert w.due(1.0, {1, 2, 3}) == []  # 4 not up yet: the next wave waits
-    assert w.due(2.0, {1, 2, 3, 4}) == [5, 6, 7, 8]
-    assert w.due(2.1, {1, 2, 3, 4}) == []
-    # a wave that does not come up within `patience` is waited out (and reported)
-    assert w.due(7.2, {1, 2, 3, 4, 5, 6, 7}) == [9, 10]
-    assert w.waited_out == [8] and w.done and w.handed_out == 10
-    assert w.due(99.0, set(range(1, 11))) == []
+    assert w.due(0.5, set()) == []  # the window is full: nothing more starts
+    assert w.due(1.0, {1, 2, 3}) == [5, 6, 7]  # 4 not up yet: it holds one place only
+    assert sorted(w.starting) == [4, 5, 6, 7] and w.started_at == 1.0
+    assert w.due(1.1, {1, 2, 3}) == []
+    # an item not ready within `patience` of its own start is waited out (and reported)
+    assert w.due(5.5, {1, 2, 3, 5, 6}) == [8, 9, 10]
+    assert w.waited_out == [4] and not w.done and w.handed_out == 10
+    assert w.due(5.9, {1, 2, 3, 5, 6}) == []  # 7 (started at 1.0) still has its patience
+    assert w.due(5.9, {1, 2, 3, 5, 6, 8}) == [11]
+    assert w.done and w.handed_out == 11 and w.due(99.0, set(range(1, 12))) == []
+    assert w.waited_out == [4]  # items handed out all, 7 ... 11 are not waited for any more
     started: list[int] = []
     w2 = Waves([3, 1, 2], size=1)
-    for t in range(5):  # every item is handed out exactly once, in order
-        started += w2.due(float(t), set(started))
+    for t in range(5):  # every item is handed out exactly once, in order, one at a time
+        due = w2.due(float(t), set(started))
+        assert len(due) <= 1
+        started += due
     assert started == [3, 1, 2]
+    with pytest.raises(ValueError, match="wave size must be >= 1"):
+        Waves([1], size=0)
+
+
+def test_waves_widen_while_the_host_is_idle_and_narrow_back_when_it_is_busy():
+    from swarmctl.supervise import Waves
+
+    w = Waves(range(1, 30), size=2, widest=4)
+    assert w.due(0.0, set()) == [1, 2]
+    w.adapt(1.5)  # idle cores: one more place per sample, up to `widest`
+    assert w.due(0.1, set()) == [3]
+    w.adapt(0.6)
+    w.adapt(1.9)
+    assert w.extra == 2 and w.due(0.2, set()) == [4]  # capped at widest = 4 starting
+    w.adapt(0.3)  # between BUSY and SPARE: the window stays
+    assert w.extra == 2 and w.due(0.3, set()) == []
+    w.adapt(0.05)  # busy: one place less per sample, never below size
+    assert w.due(0.4, {1, 2}) == [5]  # 3, 4, 5 starting = size + 1
+    for _ in range(3):
+        w.adapt(0.0)
+    assert w.extra == 0 and w.due(0.5, {1, 2, 3}) == []  # 4, 5 starting = size
+    assert w.due(0.6, {1, 2, 3, 4}) == [6]
+    fixed = Waves(range(1, 10), size=3)  # widest defaults to size: no widening
+    fixed.adapt(2.0)
+    assert fixed.extra == 0 and fixed.due(0.0, set()) == [1, 2, 3]
+
+
+def test_host_idle_reads_the_idle_and_iowait_of_the_usable_cpus(tmp_path, monkeypatch):
+    from swarmctl import supervise
+
+    stat = tmp_path / "stat"
+    line = lambda cpu, idle, iowait: f"{cpu} 10 0 10 {idle} {iowait} 0 0 0 0 0"
+    stat.write_text("\n".join([line("cpu", 999, 999), line("cpu0", 100, 0),
+                               line("cpu1", 100, 0), line("cpu2", 100, 0), "intr 1 2"]))
+    monkeypatch.setattr(supervise.os, "sched_getaffinity", lambda _pid: {0, 1})
+    clock = iter([10.0, 10.5, 11.0, 11.0])
+    monkeypatch.setattr(supervise.time, "monotonic", lambda: next(clock))
+    idle = supervise.HostIdle(stat)
+    hz = supervise.os.sysconf("SC_CLK_TCK")
+    # cpu0 idle +0.5 s, cpu1 iowait +0.25 s over 0.5 s: 1.5 cores; cpu2 (not usable) ignored
+    stat.write_text("\n".join([line("cpu", 0, 0), line("cpu0", 100 + hz // 2, 0),
+                               line("cpu1", 100, hz // 4), line("cpu2", 100 + 10 * hz, 0)]))
+    assert abs(idle.sample() - 1.5) < 0.05
+    assert idle.sample() == 0.0  # nothing idle since
+    assert idle.sample() is None  # no time passed
+    assert supervise.HostIdle(tmp_path / "missing").sample() is None
 
 
 def test_renice_lowers_every_thread_and_the_autogroup_of_a_child(tmp_path):
