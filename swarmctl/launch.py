@@ -39,7 +39,7 @@ from swarmctl.errors import SwarmctlError
 from swarmctl.formation.document import Design
 from swarmctl.modes import FORM, POSE, ModeBook, ModeError, flown_h
 from swarmctl.runrecord import RunLayout, new_run_dir, vehicles_left_flying
-from swarmctl.supervise import Exit, HostIdle, Supervisor, Waves
+from swarmctl.supervise import Exit, Supervisor, Waves
 from swarmctl.threads import realtime, realtime_refusal
 
 PY = sys.executable
@@ -52,7 +52,6 @@ PY = sys.executable
 VEHICLE_SIGNING = True
 
 
-IDLE_SAMPLE = 0.5  # s between the samples of the host's idle CPU that size the start-up window
 
 
 class LaunchError(SwarmctlError):
@@ -882,26 +881,17 @@ class Launch:
         n = self.plan.n
         size = self.wave_size or 2 * (os.cpu_count() or 1)
         names = list(self.groups)
-        # wider (up to twice) while the host has idle CPU (Waves.adapt)
-        waves = Waves(range(len(names)), size, self.wave_patience,
-                      widest=size if self.wave_size else 2 * size)
+        waves = Waves(range(len(names)), size, self.wave_patience)
         per = self.plan.config.control.agents_per_process
-        self.say((f"starting {n} agents, {size} at a time" if per <= 1 else
-                  f"starting {n} agents in {len(names)} pods of up to {per}, {size} pods at a "
-                  "time") + (f" (up to {waves.widest} on an idle host)"
-                             if waves.widest > size else ""))
+        self.say(f"starting {n} agents, {size} at a time" if per <= 1 else
+                 f"starting {n} agents in {len(names)} pods of up to {per}, {size} pods at a "
+                 "time")
         presence = AgentPresence(client.bus, client.keys)
-        idle, last_sample = HostIdle(), time.monotonic()
         last_print = time.monotonic()
         try:
             while True:
                 alive = presence.alive
                 now = time.monotonic()
-                if now - last_sample >= IDLE_SAMPLE:
-                    last_sample = now
-                    cores = idle.sample()
-                    if cores is not None:
-                        waves.adapt(cores)
                 up = {g for g, name in enumerate(names)
                       if all(i in alive for i in self.groups[name])}
                 for g in waves.due(now, up):

@@ -16,7 +16,7 @@ import time
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, ClassVar
+from typing import IO
 
 from swarmctl.threads import PARENT_ENV, renice
 
@@ -148,40 +148,6 @@ class Supervisor:
         return self.poll()
 
 
-class HostIdle:
-    """The idle CPU (cores) of the CPUs this process may run on, between two `sample` calls,
-    from /proc/stat (idle + iowait); None where /proc/stat is not there. A CPU quota (cgroup)
-    is not seen: a host under one looks idler than it is."""
-
-    def __init__(self, stat: Path = Path("/proc/stat")) -> None:
-        self.stat = stat
-        try:
-            self.cpus = {f"cpu{i}" for i in os.sched_getaffinity(0)}
-        except (AttributeError, OSError):
-            self.cpus = None  # every cpuN line
-        self._last = self._read()
-
-    def _read(self) -> tuple[float, int] | None:
-        try:
-            lines = self.stat.read_text().splitlines()
-        except OSError:
-            return None
-        idle = 0
-        for line in lines:
-            f = line.split()
-            if len(f) > 5 and f[0].startswith("cpu") and f[0] != "cpu" and (
-                    self.cpus is None or f[0] in self.cpus):
-                idle += int(f[4]) + int(f[5])
-        return time.monotonic(), idle
-
-    def sample(self) -> float | None:
-        now, last = self._read(), self._last
-        self._last = now
-        if now is None or last is None or now[0] <= last[0]:
-            return None
-        return (now[1] - last[1]) / os.sysconf("SC_CLK_TCK") / (now[0] - last[0])
-
-
 def _killpg(pid: int, sig: int) -> None:
     try:
         os.killpg(pid, sig)
@@ -197,24 +163,13 @@ class Waves:
     in the window is ready (or has had `patience` s), so a slow starter holds one place of the
     window, not a whole wave.
 
-    While the host has CPU to spare (`adapt`, fed with its idle cores), the window grows, one
-    place per sample with at least `SPARE` idle cores, up to `widest`; it shrinks back, one
-    place per sample with less than `BUSY`, down to `size`: importers get the CPU nobody else
-    uses (an agent's start-up also waits: its session's open, the token's way to the launcher),
-    and never more than `size` of them compete with a busy emulator and GCS for long.
-
     Pure bookkeeping (the caller starts the processes and says who is ready): `due(now, ready)`
     returns the items to start now; `done` once every item has been handed out.
     """
 
-    SPARE: ClassVar[float] = 0.5  # idle cores of a sample that widen the window by one
-    BUSY: ClassVar[float] = 0.2  # idle cores of a sample below which it narrows by one
-
     items: Sequence[int]
     size: int = 4
     patience: float = 10.0
-    widest: int = 0  # the window's upper bound; 0 = size (no widening)
-    extra: int = 0  # places above size the host's idle CPU has given the window
     starting: dict[int, float] = field(default_factory=dict)  # started, not ready: item -> t
     started_at: float = float("-inf")  # the latest hand-out
     waited_out: list[int] = field(default_factory=list)  # items the window stopped waiting for
@@ -223,15 +178,7 @@ class Waves:
     def __post_init__(self) -> None:
         if self.size < 1:
             raise ValueError(f"wave size must be >= 1, got {self.size}")
-        self.widest = max(self.widest, self.size)
         self.items = list(self.items)
-
-    def adapt(self, idle_cores: float) -> None:
-        """One sample of the host's idle CPU (cores, averaged over the sample's span)."""
-        if idle_cores >= self.SPARE:
-            self.extra = min(self.extra + 1, self.widest - self.size)
-        elif idle_cores < self.BUSY:
-            self.extra = max(self.extra - 1, 0)
 
     @property
     def done(self) -> bool:
@@ -247,7 +194,7 @@ class Waves:
                 del self.starting[i]
                 if i not in ready:
                     self.waited_out.append(i)
-        batch = self.items[self._next:self._next + self.size + self.extra - len(self.starting)]
+        batch = self.items[self._next:self._next + self.size - len(self.starting)]
         self._next += len(batch)
         self.starting.update((i, now) for i in batch)
         if batch:

@@ -112,50 +112,6 @@ def test_waves_keep_at_most_size_starting_and_refill_as_each_one_is_ready():
         Waves([1], size=0)
 
 
-def test_waves_widen_while_the_host_is_idle_and_narrow_back_when_it_is_busy():
-    from swarmctl.supervise import Waves
-
-    w = Waves(range(1, 30), size=2, widest=4)
-    assert w.due(0.0, set()) == [1, 2]
-    w.adapt(1.5)  # idle cores: one more place per sample, up to `widest`
-    assert w.due(0.1, set()) == [3]
-    w.adapt(0.6)
-    w.adapt(1.9)
-    assert w.extra == 2 and w.due(0.2, set()) == [4]  # capped at widest = 4 starting
-    w.adapt(0.3)  # between BUSY and SPARE: the window stays
-    assert w.extra == 2 and w.due(0.3, set()) == []
-    w.adapt(0.05)  # busy: one place less per sample, never below size
-    assert w.due(0.4, {1, 2}) == [5]  # 3, 4, 5 starting = size + 1
-    for _ in range(3):
-        w.adapt(0.0)
-    assert w.extra == 0 and w.due(0.5, {1, 2, 3}) == []  # 4, 5 starting = size
-    assert w.due(0.6, {1, 2, 3, 4}) == [6]
-    fixed = Waves(range(1, 10), size=3)  # widest defaults to size: no widening
-    fixed.adapt(2.0)
-    assert fixed.extra == 0 and fixed.due(0.0, set()) == [1, 2, 3]
-
-
-def test_host_idle_reads_the_idle_and_iowait_of_the_usable_cpus(tmp_path, monkeypatch):
-    from swarmctl import supervise
-
-    stat = tmp_path / "stat"
-    line = lambda cpu, idle, iowait: f"{cpu} 10 0 10 {idle} {iowait} 0 0 0 0 0"
-    stat.write_text("\n".join([line("cpu", 999, 999), line("cpu0", 100, 0),
-                               line("cpu1", 100, 0), line("cpu2", 100, 0), "intr 1 2"]))
-    monkeypatch.setattr(supervise.os, "sched_getaffinity", lambda _pid: {0, 1})
-    clock = iter([10.0, 10.5, 11.0, 11.0])
-    monkeypatch.setattr(supervise.time, "monotonic", lambda: next(clock))
-    idle = supervise.HostIdle(stat)
-    hz = supervise.os.sysconf("SC_CLK_TCK")
-    # cpu0 idle +0.5 s, cpu1 iowait +0.25 s over 0.5 s: 1.5 cores; cpu2 (not usable) ignored
-    stat.write_text("\n".join([line("cpu", 0, 0), line("cpu0", 100 + hz // 2, 0),
-                               line("cpu1", 100, hz // 4), line("cpu2", 100 + 10 * hz, 0)]))
-    assert abs(idle.sample() - 1.5) < 0.05
-    assert idle.sample() == 0.0  # nothing idle since
-    assert idle.sample() is None  # no time passed
-    assert supervise.HostIdle(tmp_path / "missing").sample() is None
-
-
 def test_renice_lowers_every_thread_and_the_autogroup_of_a_child(tmp_path):
     import subprocess
 
