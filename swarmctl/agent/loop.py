@@ -141,7 +141,10 @@ class ControlLoop:
 
     def tick(self, k: int, t_k: float, late: float) -> str | None:
         """One tick at t_k = k * period; returns why flying ended, or None."""
-        return self.begin(k, t_k) or self.finish(k, t_k, late, self._published)
+        ended = self.begin(k, t_k) or self.finish(k, t_k, late, self._published)
+        if not ended:
+            self.settle()
+        return ended
 
     def begin(self, k: int, t_k: float) -> str | None:
         """The tick's first half: telemetry, the GCS's messages, the own state out; returns
@@ -191,10 +194,15 @@ class ControlLoop:
                           d.fence_clipped, latency, late, published, sent, d.ages, d.avoided,
                           d.avoid_infeasible, d.nearest, near.published if near else 0,
                           near.received if near else 0))
+        return None
+
+    def settle(self) -> None:
+        """After the setpoint: the status when one is due and the records' flush. A pod
+        settles every member after all have sent, so no member's setpoint waits for another's
+        status and CSV rows."""
         if self.status():
             self.records.flush()  # readers (GCS, tests) see rows within one status period
         self.realtime.publishing()  # the next tick starts at the higher level
-        return None
 
     def _latency(self, sent: float, snapshot: list) -> float:
         """Newest neighbour state received -> setpoint sent at ``sent`` (both on the wall

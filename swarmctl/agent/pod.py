@@ -108,7 +108,8 @@ class SharedLoop:
 
     def tick(self, k: int, t_k: float, late: float) -> None:
         """Every member's first half, then the second halves in the order the members'
-        neighbour states complete; members whose flight ended leave."""
+        neighbour states complete, then every member's status and records (``settle``);
+        members whose flight ended leave."""
         flying = []
         for m in self.members:
             if m.loop.stopped():
@@ -117,6 +118,9 @@ class SharedLoop:
                 flying.append(m)
         self.realtime.computing()
         self._finish_when_ready(flying, k, t_k, late)
+        for m in flying:
+            if not m.done.is_set():
+                self._half(m, m.loop.settle)
         self.realtime.publishing()
         self.ticks += 1
         self.members = [m for m in self.members if not m.done.is_set()]

@@ -53,7 +53,7 @@ def member_loop(tmp_path, clock, i: int, order: list, stop_after: int = 20, peri
 
     loop = ControlLoop(
         controller=ctl, clock=clock, vehicle=vehicle, neighbours=ns, publish=publish,
-        drain=lambda: None, status=lambda: False,
+        drain=lambda: None, status=lambda: order.append(("status", i)) or False,
         stopped=lambda: len(vehicle.sent) >= stop_after, log=lambda _t: None,
         records=TickLog(tmp_path / f"agent-{i}.csv", ns.ids),
         realtime=RealtimeLevels(round(1 / P), lambda _t: None))
@@ -91,11 +91,11 @@ def test_members_tick_together_one_wakeup_per_tick_first_halves_first(tmp_path):
                         idle_wait=0.001)
     results = fly_all(shared, loops, together=True)
     assert results == {0: "stop", 1: "stop", 2: "stop"}
-    # every tick: all begins, then all finishes
-    per_tick = [order[n:n + 6] for n in range(0, len(order), 6)]
-    assert per_tick
+    # every tick: all begins, then all setpoints, then all statuses and records
+    per_tick = [order[n:n + 9] for n in range(0, len(order), 9)]
+    assert len(per_tick) == 20
     for chunk in per_tick:
-        assert [kind for kind, _ in chunk] == ["begin"] * 3 + ["finish"] * 3
+        assert [kind for kind, _ in chunk] == ["begin"] * 3 + ["finish"] * 3 + ["status"] * 3
     assert shared.wakeups == shared.ticks == 21  # 20 flown, the 21st finds them stopped
     assert all(len(lp.vehicle.sent) == 20 for lp in loops)
     assert all(lp.stats.overruns == 0 for lp in loops)
