@@ -167,6 +167,11 @@ class ControlLoop:
         return self.neighbours.wait_fresh(t_k - ctl.period / 2, 0.0,
                                           give_up_before=t_k - ctl.stale_after)
 
+    def newest_state(self) -> float:
+        """When (wall clock) the newest neighbour state came in; -inf: none yet."""
+        return max((sl[2] for sl in self.neighbours.slots if sl is not None),
+                   default=float("-inf"))
+
     def finish(self, k: int, t_k: float, late: float, elapsed: float) -> str | None:
         """The tick's second half, ``elapsed`` s after t_k: wait (until t_k + half a period at
         most) for the neighbours, step, send, record; returns why flying ended, or None."""

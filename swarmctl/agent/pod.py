@@ -128,19 +128,22 @@ class SharedLoop:
     def _finish_when_ready(self, pending: list[_Member], k: int, t_k: float,
                            late: float) -> None:
         """Second halves: each member as soon as its neighbours' states are in, so none
-        waits behind a member whose neighbours are late (the state-to-setpoint time stays
-        short); sleeping only when no member is ready, until half a period after t_k, when
-        the rest decide with what they have (a stale neighbour holds them)."""
+        waits behind a member whose neighbours are late, the ready ones in the order their
+        newest states came in (the state-to-setpoint time stays short); sleeping only when no
+        member is ready, until half a period after t_k, when the rest decide with what they
+        have (a stale neighbour holds them)."""
         clock = self.clock
         deadline = t_k + self.period / 2
         step = self.first_step
         while pending:
-            waiting = []
+            ready, waiting = [], []
             for m in pending:
-                if m.loop.ready(t_k):
-                    self._half(m, m.loop.finish, k, t_k, late, clock.time() - t_k)
-                else:
-                    waiting.append(m)
+                (ready if m.loop.ready(t_k) else waiting).append(m)
+            # oldest newest-state first: the member whose states came in earliest has waited
+            # longest, so its setpoint goes first (the longest state-to-setpoint time shrinks)
+            ready.sort(key=lambda m: m.loop.newest_state())
+            for m in ready:
+                self._half(m, m.loop.finish, k, t_k, late, clock.time() - t_k)
             if len(waiting) == len(pending):  # nobody was ready
                 left = deadline - clock.time()
                 if left <= 0:

@@ -13,6 +13,7 @@ from swarmctl.agent.pod import SharedLoop, check_pod
 from swarmctl.agent.records import TickLog
 from swarmctl.agent.scheduling import RealtimeLevels
 from swarmctl.agent.settings import AgentError
+from swarmctl.bus.codec import AgentState
 from tests.unit.agent.test_loop import (
     FakeClock,
     FakeNeighbours,
@@ -234,3 +235,25 @@ def test_run_pod_restarts_a_crashed_member_up_to_the_limit(monkeypatch, fails, c
     assert said.count("starting it again to take over its vehicle") == min(fails,
                                                                            AGENT_RESTARTS)
     assert ("agents [1] failed" in said) == (code == 1)
+
+
+def test_ready_members_send_in_the_order_their_newest_states_came_in(tmp_path):
+    """Both members ready; member 2's newest neighbour state is older than member 1's: member
+    2's setpoint goes first (its state-to-setpoint time is the longer one)."""
+    clock, order = FakeClock(), []
+    one, _ = member_loop(tmp_path, clock, 1, order, stop_after=3)
+    two, _ = member_loop(tmp_path, clock, 2, order, stop_after=3)
+    for loop, rx_ago in ((one, 0.001), (two, 0.004)):
+        ns = loop.neighbours
+
+        def fresh(t_min, timeout, give_up_before=float("-inf"), ns=ns, rx_ago=rx_ago):
+            st = AgentState(2, 1, t_min + P / 2, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), 0)
+            ns.slots[:] = [(st, clock.t - rx_ago, clock.t - rx_ago)] * len(ns.slots)
+            return True
+
+        ns.wait_fresh = fresh
+    shared = SharedLoop(P, RealtimeLevels(round(1 / P), lambda _t: None), clock,
+                        idle_wait=0.001)
+    fly_all(shared, [one, two], together=True)
+    sends = [i for kind, i in order if kind == "finish"]
+    assert sends == [2, 1, 2, 1, 2, 1]
